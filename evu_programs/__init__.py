@@ -1,0 +1,71 @@
+"""EVU programs: Estimate-Verify-Update agents for text embodied environments, built on DSPy.
+
+    import evu_programs as evu
+    program = evu.build("react+evu", env="scienceworld", mode="fused")
+    tasks = evu.tasks("scienceworld", split="unseen")
+    pred = program(task=tasks[0])   # uses the LM configured with dspy.configure(...)
+"""
+
+import os
+
+# LiteLLM must not fetch its cost map over the network (a process doing so was seen to abort).
+os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+
+from evu_programs.envs.base import ActionTemplate, EnvSpec, EpisodeStart, StepResult, Task, TextEnv  # noqa: E402
+from evu_programs.envs.registry import env_names as envs  # noqa: E402
+from evu_programs.envs.registry import get_spec, make_env, tasks  # noqa: E402
+from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError, UnknownNameError  # noqa: E402
+from evu_programs.program.agent import EvuProgram  # noqa: E402
+from evu_programs.program.build import build  # noqa: E402
+from evu_programs.program.steps import Step  # noqa: E402
+from evu_programs.program.variants import (  # noqa: E402
+    Variant,
+    base_steps,
+    custom_variant,
+    get_variant,
+    intervention_steps,
+    register_variant,
+    variants,
+)
+from evu_programs.runs.records import EpisodeRecord, LMCall, RunManifest, StepRecord  # noqa: E402
+
+__all__ = [
+    "ActionTemplate",
+    "EnvSpec",
+    "EpisodeRecord",
+    "EpisodeStart",
+    "EvuError",
+    "EvuProgram",
+    "LMCall",
+    "MissingDataError",
+    "MissingDependencyError",
+    "RunManifest",
+    "Step",
+    "StepRecord",
+    "StepResult",
+    "Task",
+    "TextEnv",
+    "UnknownNameError",
+    "Variant",
+    "base_steps",
+    "build",
+    "custom_variant",
+    "envs",
+    "get_spec",
+    "get_variant",
+    "intervention_steps",
+    "make_env",
+    "register_variant",
+    "run",
+    "tasks",
+    "variants",
+]
+
+
+def __getattr__(name: str):
+    # `run` pulls in the runner (and LiteLLM through dspy.LM); load it on first use.
+    if name == "run":
+        from evu_programs.runs.runner import run
+
+        return run
+    raise AttributeError(name)

@@ -1,0 +1,23 @@
+"""`evu variants` and `evu envs`."""
+
+from __future__ import annotations
+
+__all__ = ["variants_command", "envs_command"]
+
+
+def variants_command() -> None:
+    """List every variant name."""
+    from evu_programs.program.variants import variants
+
+    print("\n".join(variants()))
+
+
+def envs_command() -> None:
+    """List the environments."""
+    from evu_programs.envs.registry import env_names, get_spec
+
+    for name in env_names():
+        try:
+            print(f"{name}\t{get_spec(name).description}")
+        except ImportError as exc:  # an env module that cannot load here
+            print(f"{name}\t(unavailable: {exc})")

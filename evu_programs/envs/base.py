@@ -1,0 +1,102 @@
+"""The contract between the agent and any text environment.
+
+The agent only ever sees `TextEnv`; concrete environments live in their own modules and are
+reached through the registry (`evu_programs.envs.registry`)."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["Task", "EpisodeStart", "StepResult", "TextEnv", "EnvSpec", "ActionTemplate"]
+
+
+class Task(BaseModel):
+    """One episode to play: an environment's task and variation, with its step limit."""
+
+    model_config = ConfigDict(frozen=True)
+
+    id: str = Field(description="Unique per env, task and variation, e.g. 'scienceworld/find-plant/3'.")
+    env: str
+    name: str = Field(description="The env's own task name, e.g. 'find-plant'.")
+    variation: int = 0
+    split: str = ""
+    task_type: str | None = Field(default=None, description="Category used in per-type reports.")
+    max_steps: int = Field(default=40, description="The episode's step limit (the program enforces it).")
+    goal: str | None = Field(default=None, description="Known before reset for some envs; else from reset().")
+    generated: bool = Field(default=False, description="True for offline generated games, not benchmark data.")
+    data: dict[str, Any] = Field(default_factory=dict, description="Env-specific locator, e.g. a game path.")
+
+
+class EpisodeStart(BaseModel):
+    """What reset() returns: the goal text and the first observation."""
+
+    goal: str
+    observation: str
+
+
+class StepResult(BaseModel):
+    """The outcome of one env.step(action)."""
+
+    observation: str
+    reward: float = 0.0
+    done: bool = False
+    score: float = Field(default=0.0, description="Cumulative env score after this step.")
+    success: bool = Field(default=False, description="The task is completed (env-specific definition).")
+    valid: bool = Field(default=True, description="The env accepted the action.")
+    info: dict[str, Any] = Field(default_factory=dict)
+
+
+class ActionTemplate(BaseModel):
+    """One line of an env's action grammar, shown to the model."""
+
+    template: str = Field(description="e.g. 'move OBJ to OBJ'")
+    description: str = ""
+
+
+@runtime_checkable
+class TextEnv(Protocol):
+    """A text environment the agent can play. Step limits are NOT enforced here."""
+
+    def reset(self, task: Task) -> EpisodeStart: ...
+
+    def step(self, action: str) -> StepResult: ...
+
+    def valid_actions(self) -> list[str]:
+        """The actions valid in the current state (may be costly to compute)."""
+        ...
+
+    def expert_actions(self, task: Task) -> list[str]:
+        """An action sequence that solves `task` from its start state."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class EnvSpec(ABC):
+    """Everything the framework needs to know about one environment, without starting it."""
+
+    name: str
+    description: str
+    splits: tuple[str, ...]
+    #: True when `valid_actions()` is cheap and the prompt should list them each step.
+    lists_valid_actions: bool = False
+
+    @abstractmethod
+    def make_env(self, **options: Any) -> TextEnv:
+        """Start a fresh environment instance."""
+
+    @abstractmethod
+    def tasks(self, split: str, split_file: Path | None = None) -> list[Task]:
+        """The tasks of a split (or of a `[task, variation]` list file)."""
+
+    @abstractmethod
+    def action_templates(self) -> list[ActionTemplate]:
+        """The action grammar, taken from the installed environment."""
+
+    def template_context(self) -> dict[str, Any]:
+        """Extra variables for this env's jinja2 templates."""
+        return {}

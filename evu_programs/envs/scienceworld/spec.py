@@ -1,0 +1,143 @@
+"""ScienceWorld's spec: tasks and splits of the paper's 18 subtasks, and the action grammar."""
+
+from __future__ import annotations
+
+import atexit
+import json
+import threading
+from pathlib import Path
+from typing import Any
+
+from evu_programs.envs.base import ActionTemplate, EnvSpec, Task
+from evu_programs.envs.scienceworld.subtasks import (
+    KEPT_SUBTASKS,
+    SEEN_PER_SUBTASK,
+    STEP_LIMITS,
+    UNSEEN_PER_SUBTASK,
+)
+from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError
+
+__all__ = ["ScienceWorldSpec", "normalise_task_name"]
+
+_HIDDEN_TEMPLATES = {"reset task"}  # would let the agent restart the episode
+_TEMPLATE_NOTES = {
+    "focus on OBJ": "declare the object the task is about; use it only on that object",
+    "teleport OBJ": "jump straight to a room: teleport to kitchen",
+    "go OBJ": "walk to an adjacent room: go to kitchen",
+    "wait1": "let one time step pass",
+    "wait": "let ten time steps pass",
+    "task": "repeat the task description",
+}
+
+
+def normalise_task_name(name: str) -> str:
+    """ScienceWorld's own name for an ETO-style or ScienceWorld task name."""
+    from scienceworld.utils import infer_task
+
+    return infer_task(name.strip())
+
+
+class _Catalogue:
+    """One metadata engine per process: task names, variation lists, action templates."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._engine = None
+        self._variations: dict[tuple[str, str], list[int]] = {}
+        self._templates: list[str] | None = None
+
+    def _get(self):
+        if self._engine is None:
+            try:
+                from scienceworld import ScienceWorldEnv
+            except ImportError as exc:
+                raise MissingDependencyError("scienceworld is not installed; run: pip install -e .") from exc
+            self._engine = ScienceWorldEnv("", envStepLimit=10**9)
+            atexit.register(self.close)
+        return self._engine
+
+    def variations(self, task: str, split: str) -> list[int]:
+        with self._lock:
+            key = (task, split)
+            if key not in self._variations:
+                engine = self._get()
+                engine.load(task, 0, "")
+                getter = {"train": engine.get_variations_train, "dev": engine.get_variations_dev,
+                          "test": engine.get_variations_test}[split]
+                self._variations[key] = sorted(int(v) for v in getter())
+            return self._variations[key]
+
+    def templates(self) -> list[str]:
+        with self._lock:
+            if self._templates is None:
+                engine = self._get()
+                engine.load("power-component", 0, "easy")  # the fullest grammar: electrical + teleport
+                self._templates = list(engine.get_possible_actions())
+            return self._templates
+
+    def close(self) -> None:
+        if self._engine is not None:
+            try:
+                self._engine.close()
+            except Exception:
+                pass
+            self._engine = None
+
+
+class ScienceWorldSpec(EnvSpec):
+    """ScienceWorld with the paper's setting (18 subtasks, `easy` simplification)."""
+
+    name = "scienceworld"
+    description = "ScienceWorld 1.2 (real engine, 18 subtasks of the paper, 'easy' simplification)"
+    splits = ("train", "seen", "unseen")
+    lists_valid_actions = False
+
+    def __init__(self) -> None:
+        self.catalogue = _Catalogue()
+
+    def make_env(self, **options: Any):
+        from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv
+
+        return ScienceWorldTextEnv(**options)
+
+    def task(self, name: str, variation: int, split: str = "") -> Task:
+        """A typed task for subtask `name` (any naming) and `variation`."""
+        sw_name = normalise_task_name(name)
+        if sw_name not in STEP_LIMITS:
+            raise EvuError(f"unknown ScienceWorld subtask {name!r} (not one of the paper's 18)")
+        return Task(
+            id=f"scienceworld/{sw_name}/{variation}",
+            env=self.name,
+            name=sw_name,
+            variation=int(variation),
+            split=split,
+            task_type=sw_name,
+            max_steps=STEP_LIMITS[sw_name],
+        )
+
+    def tasks(self, split: str, split_file: Path | None = None) -> list[Task]:
+        if split_file is not None:
+            return self._from_file(split_file, split)
+        rule = {"unseen": ("test", UNSEEN_PER_SUBTASK), "seen": ("dev", SEEN_PER_SUBTASK), "train": ("train", None)}
+        engine_split, per_task = rule[split]
+        found = []
+        for name in KEPT_SUBTASKS:
+            chosen = self.catalogue.variations(name, engine_split)[:per_task]
+            found += [self.task(name, v, split) for v in chosen]
+        return found
+
+    def _from_file(self, path: Path, split: str) -> list[Task]:
+        if not path.is_file():
+            raise MissingDataError(f"split file not found: {path}")
+        try:
+            pairs = json.loads(path.read_text())
+            return [self.task(str(name), int(variation), split or path.stem) for name, variation in pairs]
+        except (ValueError, TypeError) as exc:
+            raise EvuError(f"split file {path} must be a JSON list of [task, variation] pairs") from exc
+
+    def action_templates(self) -> list[ActionTemplate]:
+        return [
+            ActionTemplate(template=t, description=_TEMPLATE_NOTES.get(t, ""))
+            for t in self.catalogue.templates()
+            if t not in _HIDDEN_TEMPLATES
+        ]

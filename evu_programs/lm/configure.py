@@ -1,0 +1,61 @@
+"""Model strings -> `dspy.LM` objects, and the DSPy disk cache location.
+
+`local` (or `local:<name>`) is the embedded llama.cpp model; anything else is a LiteLLM model
+string (`openai/...`, `anthropic/...`, `ollama_chat/...`, `hosted_vllm/...`)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import dspy
+
+from evu_programs.errors import EvuError
+
+__all__ = ["make_lm", "configure_cache", "default_cache_dir", "describe_lm", "is_local"]
+
+_SECRET_KWARGS = {"api_key", "api_base", "base_url", "azure_ad_token", "aws_secret_access_key", "headers"}
+
+
+def default_cache_dir() -> Path:
+    """`EVU_CACHE_DIR`, else ~/.cache/evu_programs/dspy."""
+    env = os.environ.get("EVU_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "evu_programs" / "dspy"
+
+
+def configure_cache(cache_dir: str | Path | None = None) -> Path:
+    """Point DSPy's disk cache (diskcache) at `cache_dir` (default: `default_cache_dir()`)."""
+    path = Path(cache_dir) if cache_dir else default_cache_dir()
+    path.mkdir(parents=True, exist_ok=True)
+    dspy.configure_cache(enable_disk_cache=True, enable_memory_cache=True, disk_cache_dir=str(path))
+    return path
+
+
+def is_local(model: str) -> bool:
+    return model == "local" or model.startswith("local:")
+
+
+def make_lm(model: str, *, temperature: float = 0.0, max_tokens: int | None = None, **kwargs: Any) -> dspy.BaseLM:
+    """A DSPy LM for `model`; unknown providers fail here with a one-line `EvuError`."""
+    if is_local(model):
+        from evu_programs.lm.local import local_lm
+
+        name = model.partition(":")[2] or None
+        extra = {"max_tokens": max_tokens} if max_tokens else {}
+        return local_lm(name, temperature=temperature, **extra, **kwargs)
+    import litellm
+
+    try:
+        litellm.get_llm_provider(model)
+    except Exception as exc:
+        raise EvuError(
+            f"unknown model {model!r}: give a LiteLLM model string such as 'openai/gpt-4o-mini', or 'local'"
+        ) from exc
+    return dspy.LM(model, temperature=temperature, max_tokens=max_tokens or 1024, **kwargs)
+
+
+def describe_lm(lm: dspy.BaseLM) -> tuple[str, dict[str, Any]]:
+    """The model name and its request settings with every credential and endpoint removed."""
+    kwargs = {k: v for k, v in getattr(lm, "kwargs", {}).items() if k not in _SECRET_KWARGS and v is not None}
+    return str(getattr(lm, "model", type(lm).__name__)), kwargs

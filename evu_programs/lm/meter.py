@@ -1,0 +1,77 @@
+"""Per-call accounting of LM use (messages, completion, tokens, cache hits, latency).
+
+A `CallMeter` is a DSPy callback installed with `dspy.context` around one decision, so
+it sees only that thread's calls; fresh-call tokens come from DSPy's usage tracker, and a
+call that added no usage was served from the cache."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import dspy
+from dspy.utils.callback import BaseCallback
+from dspy.utils.usage_tracker import UsageTracker
+
+from evu_programs.runs.records import LMCall
+
+__all__ = ["CallMeter"]
+
+
+def _usage_count(tracker: UsageTracker) -> int:
+    return sum(len(v) for v in tracker.usage_data.values())
+
+
+def _completion_text(outputs: Any) -> str:
+    if isinstance(outputs, list) and outputs:
+        first = outputs[0]
+        return (first.get("text") or "") if isinstance(first, dict) else str(first)
+    return ""
+
+
+class CallMeter(BaseCallback):
+    """Records every LM call made inside `meter.scope(step, constraint)`."""
+
+    def __init__(self) -> None:
+        self.calls: list[LMCall] = []
+        self._tracker = UsageTracker()
+        self._open: dict[str, tuple[float, int, list[dict[str, Any]]]] = {}
+        self._step = ""
+        self._constraint = "none"
+
+    @contextmanager
+    def scope(self, step: str, constraint: str = "none") -> Iterator[CallMeter]:
+        """Meter the calls made in this block under the name `step`."""
+        self._step, self._constraint = step, constraint
+        callbacks = [*dspy.settings.get("callbacks", []), self]
+        with dspy.context(callbacks=callbacks, usage_tracker=self._tracker):
+            yield self
+
+    def on_lm_start(self, call_id: str, instance: Any, inputs: dict[str, Any]) -> None:
+        messages = inputs.get("messages") or [{"role": "user", "content": inputs.get("prompt") or ""}]
+        self._open[call_id] = (time.perf_counter(), _usage_count(self._tracker), list(messages))
+
+    def on_lm_end(self, call_id: str, outputs: Any | None, exception: Exception | None = None) -> None:
+        started, before, messages = self._open.pop(call_id, (time.perf_counter(), 0, []))
+        fresh = [u for entries in self._tracker.usage_data.values() for u in entries]
+        fresh = fresh[before:] if len(fresh) > before else []
+        usage = fresh[-1] if fresh else {}
+        self.calls.append(
+            LMCall(
+                step=self._step,
+                messages=[{"role": m.get("role", ""), "content": m.get("content", "")} for m in messages],
+                completion=_completion_text(outputs),
+                prompt_tokens=int(usage.get("prompt_tokens") or 0),
+                completion_tokens=int(usage.get("completion_tokens") or 0),
+                cached=exception is None and not fresh,
+                latency_s=time.perf_counter() - started,
+                constraint=self._constraint,
+            )
+        )
+
+    def take(self) -> list[LMCall]:
+        """The calls recorded since the last take()."""
+        calls, self.calls = self.calls, []
+        return calls

@@ -1,0 +1,73 @@
+"""A scripted LM for tests and benchmarks: answers in our labelled format, no network.
+
+`ScriptedLM(responder)` calls `responder(messages) -> str` for every request. The
+`gold_responder(actions)` helper reads the requested fields from the prompt's format block
+and writes plausible text for each, with the next scripted action in the `Action` line."""
+
+from __future__ import annotations
+
+import re
+import threading
+from collections.abc import Callable, Sequence
+from types import SimpleNamespace
+from typing import Any
+
+import dspy
+
+from evu_programs.prompting.adapter import FORMAT_HEADER
+
+__all__ = ["ScriptedLM", "gold_responder", "requested_fields"]
+
+Responder = Callable[[list[dict[str, Any]]], str]
+_FIELD_LINE = re.compile(r"^([A-Z][A-Za-z0-9 ]*): <([a-z0-9_]+)>$")
+
+
+def requested_fields(messages: list[dict[str, Any]]) -> list[str]:
+    """The field names asked for by a TextAdapter prompt, in order."""
+    system = next((m["content"] for m in messages if m.get("role") == "system"), "")
+    block = system.split(FORMAT_HEADER, 1)[-1] if FORMAT_HEADER in system else ""
+    return [m.group(2) for line in block.splitlines() if (m := _FIELD_LINE.match(line.strip()))]
+
+
+def gold_responder(actions: Sequence[str], filler: Callable[[str], str] | None = None) -> Responder:
+    """Answers every requested field with filler text and the Action field with the next action.
+
+    Thread-safe; once the actions run out it answers 'look around'."""
+    queue = list(actions)
+    lock = threading.Lock()
+    filler = filler or (lambda name: f"my {name.replace('_', ' ')} for this turn")
+
+    def respond(messages: list[dict[str, Any]]) -> str:
+        lines = []
+        for name in requested_fields(messages):
+            if name == "action":
+                with lock:
+                    value = queue.pop(0) if queue else "look around"
+            else:
+                value = filler(name)
+            lines.append(f"{' '.join(w.capitalize() for w in name.split('_'))}: {value}")
+        return "\n".join(lines)
+
+    return respond
+
+
+class ScriptedLM(dspy.BaseLM):
+    """A `dspy.BaseLM` whose completions come from a Python function; reports token usage."""
+
+    def __init__(self, responder: Responder, model: str = "scripted/gold"):
+        super().__init__(model=model, model_type="chat", temperature=0.0, max_tokens=512, cache=False)
+        self.responder = responder
+        self.requests: list[list[dict[str, Any]]] = []
+        self._lock = threading.Lock()
+
+    def forward(self, prompt: str | None = None, messages: list[dict[str, Any]] | None = None, **kwargs: Any):
+        messages = messages or [{"role": "user", "content": prompt or ""}]
+        with self._lock:
+            self.requests.append(messages)
+        text = self.responder(messages)
+        prompt_tokens = sum(len(str(m.get("content", "")).split()) for m in messages)
+        usage = {"prompt_tokens": prompt_tokens, "completion_tokens": len(text.split()),
+                 "total_tokens": prompt_tokens + len(text.split())}
+        choice = SimpleNamespace(index=0, finish_reason="stop", message=SimpleNamespace(content=text))
+        return SimpleNamespace(choices=[choice], usage=usage, model=self.model, cache_hit=False)
+

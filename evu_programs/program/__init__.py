@@ -1,0 +1,1 @@
+"""Composition of signatures into agent programs."""

@@ -1,0 +1,44 @@
+"""One episode: run the program on a task and turn the outcome into an `EpisodeRecord`."""
+
+from __future__ import annotations
+
+import time
+
+import dspy
+
+from evu_programs.envs.base import Task
+from evu_programs.program.agent import EvuProgram
+from evu_programs.runs.records import EpisodeRecord
+from evu_programs.runs.secrets import redact
+
+__all__ = ["play_episode"]
+
+
+def play_episode(program: EvuProgram, task: Task, lm: dspy.BaseLM, model: str) -> EpisodeRecord:
+    """Play `task`; an exception becomes the record's `error` (redacted), never a crash."""
+    started = time.perf_counter()
+    base = dict(episode_id=task.id, task=task, variant=program.variant.name, mode=program.mode, model=model)
+    try:
+        with dspy.context(lm=lm):
+            pred = program(task=task)
+    except Exception as exc:  # recorded, the run goes on
+        message = redact(f"{type(exc).__name__}: {exc}".splitlines()[0][:500])
+        return EpisodeRecord(**base, error=message, wall_time_s=time.perf_counter() - started)
+    steps = pred.trajectory
+    calls = [c for s in steps for c in s.calls]
+    return EpisodeRecord(
+        **base,
+        goal=pred.goal,
+        success=pred.success,
+        score=pred.score,
+        steps=len(steps),
+        legacy_done=pred.legacy_done,
+        invalid_actions=sum(not s.valid for s in steps),
+        prompt_tokens=sum(c.prompt_tokens for c in calls),
+        completion_tokens=sum(c.completion_tokens for c in calls),
+        cached_calls=sum(c.cached for c in calls),
+        lm_calls=len(calls),
+        lm_latency_s=sum(c.latency_s for c in calls),
+        wall_time_s=time.perf_counter() - started,
+        trajectory=steps,
+    )

@@ -1,0 +1,24 @@
+"""The vocabulary of EVU programs: typed DSPy signatures, no I/O and no env code.
+
+Each step signature declares only its outputs (with their meaning); the composition in
+`evu_programs.program` adds the context inputs (`signatures.context.TurnContext`) and the
+outputs of earlier steps."""
+
+from signatures.belief import DirectBelief, Estimate, LookAhead, Reflect, RestateObservation, Update, Verify
+from signatures.context import CONTEXT_FIELDS, TurnContext
+from signatures.policy import Act, Plan, Think
+
+__all__ = [
+    "Act",
+    "CONTEXT_FIELDS",
+    "DirectBelief",
+    "Estimate",
+    "LookAhead",
+    "Plan",
+    "Reflect",
+    "RestateObservation",
+    "Think",
+    "TurnContext",
+    "Update",
+    "Verify",
+]
