@@ -9,7 +9,6 @@ from __future__ import annotations
 import re
 import threading
 from collections.abc import Callable, Sequence
-from types import SimpleNamespace
 from typing import Any
 
 import dspy
@@ -51,23 +50,42 @@ def gold_responder(actions: Sequence[str], filler: Callable[[str], str] | None =
     return respond
 
 
-class ScriptedLM(dspy.BaseLM):
-    """A `dspy.BaseLM` whose completions come from a Python function; reports token usage."""
+class _ScriptedEngine:
+    """A DSPy engine (`complete(Request) -> Response`) backed by a responder function."""
+
+    def __init__(self, owner: ScriptedLM):
+        self.owner = owner
+
+    def complete(self, request):
+        from dspy.clients.engines.base import validate_request
+        from dspy.lm15 import Message, Response, TextPart, Usage
+
+        validate_request(request)
+        messages = []
+        if request.system is not None:
+            system = request.system if isinstance(request.system, str) else "".join(p.text for p in request.system)
+            messages.append({"role": "system", "content": system})
+        messages.extend({"role": m.role, "content": m.text or ""} for m in request.messages)
+        with self.owner._lock:
+            self.owner.requests.append(messages)
+        text = self.owner.responder(messages)
+        prompt_tokens = sum(len(str(m["content"]).split()) for m in messages)  # whitespace tokens
+        usage = Usage(input_tokens=prompt_tokens, output_tokens=len(text.split()),
+                      total_tokens=prompt_tokens + len(text.split()))
+        return Response(id=None, model=self.owner.model, message=Message.assistant([TextPart(text)]),
+                        finish_reason="stop", usage=usage)
+
+    def close(self) -> None:
+        pass
+
+
+class ScriptedLM(dspy.LM):
+    """A `dspy.LM` whose completions come from a Python function; reports token usage.
+
+    `requests` keeps every message list received, in order."""
 
     def __init__(self, responder: Responder, model: str = "scripted/gold"):
-        super().__init__(model=model, model_type="chat", temperature=0.0, max_tokens=512, cache=False)
         self.responder = responder
         self.requests: list[list[dict[str, Any]]] = []
         self._lock = threading.Lock()
-
-    def forward(self, prompt: str | None = None, messages: list[dict[str, Any]] | None = None, **kwargs: Any):
-        messages = messages or [{"role": "user", "content": prompt or ""}]
-        with self._lock:
-            self.requests.append(messages)
-        text = self.responder(messages)
-        prompt_tokens = sum(len(str(m.get("content", "")).split()) for m in messages)
-        usage = {"prompt_tokens": prompt_tokens, "completion_tokens": len(text.split()),
-                 "total_tokens": prompt_tokens + len(text.split())}
-        choice = SimpleNamespace(index=0, finish_reason="stop", message=SimpleNamespace(content=text))
-        return SimpleNamespace(choices=[choice], usage=usage, model=self.model, cache_hit=False)
-
+        super().__init__(model, engine=_ScriptedEngine(self), cache=False, temperature=0.0, max_tokens=512)
