@@ -12,8 +12,7 @@ import os
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 from evu_programs.envs.base import ActionTemplate, EnvSpec, EpisodeStart, StepResult, Task, TextEnv  # noqa: E402
-from evu_programs.envs.registry import env_names as envs  # noqa: E402
-from evu_programs.envs.registry import get_spec, make_env, tasks  # noqa: E402
+from evu_programs.envs.registry import env_names, get_spec, make_env, tasks  # noqa: E402
 from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError, UnknownNameError  # noqa: E402
 from evu_programs.program.agent import EvuProgram  # noqa: E402
 from evu_programs.program.build import build  # noqa: E402
@@ -50,7 +49,7 @@ __all__ = [
     "base_steps",
     "build",
     "custom_variant",
-    "envs",
+    "env_names",
     "get_spec",
     "get_variant",
     "intervention_steps",

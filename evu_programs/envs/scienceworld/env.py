@@ -86,6 +86,7 @@ class ScienceWorldTextEnv:
             self.engine.close()
         except Exception:  # the JVM may already be gone at interpreter exit
             pass
+        self.engine.close = lambda: None  # its __del__ would close (and complain) a second time
 
     def __enter__(self) -> ScienceWorldTextEnv:
         return self

@@ -1,0 +1,98 @@
+"""Lazy access to the installed alfworld / textworld engine.
+
+Nothing here imports alfworld at module import time. Every alfworld module imports
+`alfworld.info`, which creates the directory named by `ALFWORLD_DATA` (or `~/.cache/alfworld`)
+and writes `ALFWORLD_DATA` into `os.environ`. `load_alfworld()` keeps both side effects away:
+when the variable is unset it points it at the package's own data folder (which exists, so
+nothing is created) for the duration of the import and removes it again afterwards.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import threading
+from functools import cache
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+from evu_programs.errors import MissingDependencyError
+
+__all__ = ["INSTALL_HINT", "alfworld_version", "load_alfworld", "make_engine", "package_data_dir"]
+
+INSTALL_HINT = 'alfworld is not installed; run: pip install -e ".[alfworld]"'
+
+
+def package_data_dir() -> Path:
+    """The `data/` folder shipped inside the alfworld package, located without importing it."""
+    spec = importlib.util.find_spec("alfworld")
+    if spec is None or not spec.submodule_search_locations:
+        raise MissingDependencyError(INSTALL_HINT)
+    return Path(next(iter(spec.submodule_search_locations))) / "data"
+
+
+_IMPORT_LOCK = threading.Lock()
+
+
+@cache
+def load_alfworld() -> SimpleNamespace:
+    """Import the parts of alfworld/textworld we use, once, without touching the user's cache dir.
+
+    Raises `MissingDependencyError` (one line, with the install command) when they are missing.
+    """
+    with _IMPORT_LOCK:  # the environment variable is process-wide
+        return _import_alfworld()
+
+
+def _import_alfworld() -> SimpleNamespace:
+    data_dir = package_data_dir()
+    had_var = "ALFWORLD_DATA" in os.environ
+    if not had_var:
+        os.environ["ALFWORLD_DATA"] = str(data_dir)
+    try:
+        import alfworld.gen.constants as constants
+        import alfworld.gen.goal_library as goal_library
+        import alfworld.info as info
+        import textworld
+        from alfworld.agents.environment import alfred_tw_env
+        from alfworld.agents.utils.misc import add_task_to_grammar
+        from textworld.envs import PddlEnv
+    except ImportError as exc:
+        raise MissingDependencyError(f"{INSTALL_HINT} ({exc})") from None
+    finally:
+        if not had_var:
+            os.environ.pop("ALFWORLD_DATA", None)
+    return SimpleNamespace(
+        info=info,
+        constants=constants,
+        goal_library=goal_library,
+        add_task_to_grammar=add_task_to_grammar,
+        textworld=textworld,
+        PddlEnv=PddlEnv,
+        tw_env=alfred_tw_env,
+    )
+
+
+def alfworld_version() -> str:
+    """The installed alfworld version string."""
+    return str(load_alfworld().info.__version__)
+
+
+def make_engine() -> Any:
+    """A textworld PddlEnv wrapped the way ALFWorld plays text games, with the planner expert.
+
+    The returned object has `load(game_file)`, `reset()`, `step(command)` and `close()`; its
+    states carry `won`, `admissible_commands`, `facts`, `extra.gamefile`, `policy_commands` and
+    `extra.expert_plan`.
+    """
+    aw = load_alfworld()
+    request = aw.textworld.EnvInfos(
+        won=True, admissible_commands=True, facts=True, extras=["gamefile"], policy_commands=True
+    )
+    try:
+        base = aw.PddlEnv(request)
+    except ImportError as exc:  # fast_downward missing: the extra was installed incompletely
+        raise MissingDependencyError(f"{INSTALL_HINT} ({exc})") from None
+    wrapped = aw.tw_env.AlfredInfos(aw.tw_env.AlfredDemangler(base, shuffle=False))
+    return aw.tw_env.AlfredExpert(wrapped, expert_type=aw.tw_env.AlfredExpertType.PLANNER)

@@ -1,0 +1,127 @@
+"""`AlfworldEnv`: the `TextEnv` over the real ALFWorld text engine (textworld's PddlEnv)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from evu_programs.envs.alfworld._engine import make_engine
+from evu_programs.envs.base import EpisodeStart, StepResult, Task
+from evu_programs.errors import MissingDataError
+
+__all__ = ["NOTHING_HAPPENS", "AlfworldEnv", "split_intro"]
+
+#: What the engine answers to a command it cannot carry out.
+NOTHING_HAPPENS = "Nothing happens."
+_TASK_PREFIX = "Your task is to:"
+
+
+def split_intro(text: str) -> tuple[str, str]:
+    """(goal sentence, room description) from the engine's first message.
+
+    The welcome banner (`-= ... =-`) is dropped; the goal is the `Your task is to: ...` line.
+    """
+    goal, kept = "", []
+    for line in text.strip().splitlines():
+        stripped = line.strip()
+        if stripped.startswith(_TASK_PREFIX):
+            goal = stripped
+        elif stripped.startswith("-=") and stripped.endswith("=-"):
+            continue
+        elif stripped:
+            kept.append(stripped)
+    return goal, "\n".join(kept)
+
+
+def _normalise(action: str) -> str:
+    # The engine matches commands exactly; forgive case and spacing only.
+    return " ".join(action.split()).lower()
+
+
+def _key(game: str) -> tuple[str, int]:
+    return game, Path(game).stat().st_mtime_ns
+
+
+class AlfworldEnv:
+    """Plays ALFWorld games (`Task.data["game_file"]`) through the real engine.
+
+    One engine instance is reused across episodes. The expert is ALFWorld's PDDL planner
+    (fast-downward); `expert_actions` asks a second, private engine so that it never disturbs
+    the episode being played. Step limits are the program's job, not this class's.
+    """
+
+    def __init__(self) -> None:
+        self._engine: Any = None
+        self._planner: Any = None
+        self._state: Any = None
+        self._plans: dict[tuple[str, int], list[str]] = {}  # (game file, mtime) -> planner's plan
+        self._score = 0.0
+
+    @staticmethod
+    def _game_file(task: Task) -> str:
+        game = task.data.get("game_file")
+        if not game:
+            raise MissingDataError(
+                f"task {task.id} has no game_file; load tasks with evu.tasks('alfworld', ...)"
+            )
+        if not Path(game).is_file():
+            raise MissingDataError(f"ALFWorld game file not found: {game}")
+        return str(game)
+
+    def reset(self, task: Task) -> EpisodeStart:
+        """Load the task's game and return its goal and opening description."""
+        game = self._game_file(task)
+        if self._engine is None:
+            self._engine = make_engine()
+        self._engine.load(game)
+        self._state = self._engine.reset()
+        self._score = 0.0
+        self._plans.setdefault(_key(game), list(self._state["extra.expert_plan"]))
+        goal, observation = split_intro(self._state.feedback)
+        return EpisodeStart(goal=goal or (task.goal or ""), observation=observation)
+
+    def step(self, action: str) -> StepResult:
+        """Send one command. An impossible one gets "Nothing happens." and `valid=False`.
+
+        `score` is 1.0 once the task is won, else 0.0; `reward` is the change in score.
+        """
+        if self._state is None:
+            raise RuntimeError("AlfworldEnv.step() called before reset()")
+        self._state, _, _ = self._engine.step(_normalise(action))
+        observation = str(self._state.feedback).strip()
+        won = bool(self._state["won"])
+        score = 1.0 if won else 0.0
+        reward, self._score = score - self._score, score
+        return StepResult(
+            observation=observation,
+            reward=reward,
+            done=won,
+            score=score,
+            success=won,
+            valid=observation != NOTHING_HAPPENS,
+            info={"won": won, "expert_plan": list(self._state.get("extra.expert_plan") or [])},
+        )
+
+    def valid_actions(self) -> list[str]:
+        """The engine's admissible commands in the current state (sorted, as the engine gives them)."""
+        if self._state is None:
+            return []
+        return list(self._state["admissible_commands"])
+
+    def expert_actions(self, task: Task) -> list[str]:
+        """The planner's solution from the task's start state (cached per game file)."""
+        game = self._game_file(task)
+        key = _key(game)
+        if key not in self._plans:
+            if self._planner is None:
+                self._planner = make_engine()
+            self._planner.load(game)
+            self._plans[key] = list(self._planner.reset()["extra.expert_plan"])
+        return list(self._plans[key])
+
+    def close(self) -> None:
+        """Release both engines."""
+        for engine in (self._engine, self._planner):
+            if engine is not None:
+                engine.close()
+        self._engine = self._planner = self._state = None
