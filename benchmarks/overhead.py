@@ -102,10 +102,15 @@ def main() -> None:
 
     framework_ms = (total - clock["env"] - clock["lm"]) / steps * 1000
     env_ms = clock["env"] / steps * 1000
-    print(f"variant {args.variant} ({args.mode}), {len(tasks)} ScienceWorld episodes, {steps} steps, {calls} LM calls")
+    print(
+        f"variant {args.variant} ({args.mode}), {len(tasks)} ScienceWorld episodes, "
+        f"{steps} steps, {calls} LM calls"
+    )
     print(f"framework per step (env and LM excluded): {framework_ms:.2f} ms")
-    print(f"  of which DSPy Predict calls:           {predict_ms * calls / steps:.2f} ms "
-          f"({calls / steps:.1f} calls x {predict_ms:.2f} ms, one bare Predict call)")
+    print(
+        f"  of which DSPy Predict calls:           {predict_ms * calls / steps:.2f} ms "
+        f"({calls / steps:.1f} calls x {predict_ms:.2f} ms, one bare Predict call)"
+    )
     print(f"  our own code per step:                 {framework_ms - predict_ms * calls / steps:.2f} ms")
     print(f"env per step (reset + step):             {env_ms:.2f} ms")
     print(f"ratio framework / env:                   {framework_ms / env_ms:.2f}x")

@@ -1,9 +1,9 @@
 """EVU programs: Estimate-Verify-Update agents for text embodied environments, built on DSPy.
 
-    import evu_programs as evu
-    program = evu.build("react+evu", env="scienceworld", mode="fused")
-    tasks = evu.tasks("scienceworld", split="unseen")
-    pred = program(task=tasks[0])   # uses the LM configured with dspy.configure(...)
+import evu_programs as evu
+program = evu.build("react+evu", env="scienceworld", mode="fused")
+tasks = evu.tasks("scienceworld", split="unseen")
+pred = program(task=tasks[0])   # uses the LM configured with dspy.configure(...)
 """
 
 import os

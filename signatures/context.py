@@ -13,7 +13,9 @@ class TurnContext(dspy.Signature):
     history: str = dspy.InputField(
         desc="The most recent earlier turns, oldest first (only actions when a belief state is kept)."
     )
-    previous_action: str = dspy.InputField(desc="The action taken at the previous step ('none' at the start).")
+    previous_action: str = dspy.InputField(
+        desc="The action taken at the previous step ('none' at the start)."
+    )
     previous_belief: str = dspy.InputField(
         desc="The belief state written at the previous step ('none yet' at the start)."
     )

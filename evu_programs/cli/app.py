@@ -14,8 +14,12 @@ from evu_programs.cli.run import run_command  # noqa: E402
 
 __all__ = ["app", "main"]
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="EVU programs: Estimate-Verify-Update agents as DSPy programs.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="EVU programs: Estimate-Verify-Update agents as DSPy programs.",
+)
 app.command("run")(run_command)
 app.command("variants")(variants_command)
 app.command("envs")(envs_command)

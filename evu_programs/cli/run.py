@@ -37,8 +37,14 @@ def run_command(
     from evu_programs.runs.runner import run
 
     console = Console(stderr=True)
-    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), console=console, transient=False)
+    progress = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
     bar = None
 
     def started(total: int, already: int) -> None:
@@ -47,14 +53,32 @@ def run_command(
 
     def finished(record) -> None:
         mark = "error" if record.error else ("success" if record.success else "failure")
-        progress.console.print(f"  {record.episode_id}: {mark}, score {record.score:g}, {record.steps} steps"
-                               + (f" ({record.error})" if record.error else ""))
+        progress.console.print(
+            f"  {record.episode_id}: {mark}, score {record.score:g}, {record.steps} steps"
+            + (f" ({record.error})" if record.error else "")
+        )
         progress.advance(bar)
 
     with progress:
-        result = run(variant, env, split, out=out, model=model, mode=mode, split_file=split_file, limit=limit,
-                     max_steps=max_steps, history=history, workers=workers, resume=resume, cache_dir=cache_dir,
-                     adapter=adapter, constrain=constrain, on_episode=finished, on_start=started)
+        result = run(
+            variant,
+            env,
+            split,
+            out=out,
+            model=model,
+            mode=mode,
+            split_file=split_file,
+            limit=limit,
+            max_steps=max_steps,
+            history=history,
+            workers=workers,
+            resume=resume,
+            cache_dir=cache_dir,
+            adapter=adapter,
+            constrain=constrain,
+            on_episode=finished,
+            on_start=started,
+        )
     print(format_summary(summarize(result.records)))
     print(f"run directory: {result.out}")
     if result.errors:

@@ -27,7 +27,9 @@ class Task(BaseModel):
     task_type: str | None = Field(default=None, description="Category used in per-type reports.")
     max_steps: int = Field(default=40, description="The episode's step limit (the program enforces it).")
     goal: str | None = Field(default=None, description="Known before reset for some envs; else from reset().")
-    generated: bool = Field(default=False, description="True for offline generated games, not benchmark data.")
+    generated: bool = Field(
+        default=False, description="True for offline generated games, not benchmark data."
+    )
     data: dict[str, Any] = Field(default_factory=dict, description="Env-specific locator, e.g. a game path.")
 
 

@@ -41,7 +41,9 @@ def make_env(name: str, **options: Any) -> TextEnv:
     return get_spec(name).make_env(**options)
 
 
-def tasks(name: str, split: str, split_file: str | Path | None = None, limit: int | None = None) -> list[Task]:
+def tasks(
+    name: str, split: str, split_file: str | Path | None = None, limit: int | None = None
+) -> list[Task]:
     """The tasks of `split` (or of a `[task, variation]` list file) for env `name`."""
     spec = get_spec(name)
     if split_file is None and split not in spec.splits:

@@ -36,7 +36,9 @@ def is_local(model: str) -> bool:
     return model == "local" or model.startswith("local:")
 
 
-def make_lm(model: str, *, temperature: float = 0.0, max_tokens: int | None = None, **kwargs: Any) -> dspy.BaseLM:
+def make_lm(
+    model: str, *, temperature: float = 0.0, max_tokens: int | None = None, **kwargs: Any
+) -> dspy.BaseLM:
     """A DSPy LM for `model`; unknown providers fail here with a one-line `EvuError`."""
     if is_local(model):
         from evu_programs.lm.local import local_lm

@@ -63,17 +63,27 @@ class _ScriptedEngine:
         validate_request(request)
         messages = []
         if request.system is not None:
-            system = request.system if isinstance(request.system, str) else "".join(p.text for p in request.system)
+            system = (
+                request.system if isinstance(request.system, str) else "".join(p.text for p in request.system)
+            )
             messages.append({"role": "system", "content": system})
         messages.extend({"role": m.role, "content": m.text or ""} for m in request.messages)
         with self.owner._lock:
             self.owner.requests.append(messages)
         text = self.owner.responder(messages)
         prompt_tokens = sum(len(str(m["content"]).split()) for m in messages)  # whitespace tokens
-        usage = Usage(input_tokens=prompt_tokens, output_tokens=len(text.split()),
-                      total_tokens=prompt_tokens + len(text.split()))
-        return Response(id=None, model=self.owner.model, message=Message.assistant([TextPart(text)]),
-                        finish_reason="stop", usage=usage)
+        usage = Usage(
+            input_tokens=prompt_tokens,
+            output_tokens=len(text.split()),
+            total_tokens=prompt_tokens + len(text.split()),
+        )
+        return Response(
+            id=None,
+            model=self.owner.model,
+            message=Message.assistant([TextPart(text)]),
+            finish_reason="stop",
+            usage=usage,
+        )
 
     def close(self) -> None:
         pass

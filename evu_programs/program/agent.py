@@ -56,7 +56,9 @@ class EvuProgram(dspy.Module):
         self.adapter = make_adapter(adapter)
         self.context = ContextPolicy(variant.keeps_belief, history, variant.base_fields[:-1])
         self.instructions = render(
-            f"{spec.name}/instructions.jinja", action_templates=spec.action_templates(), **spec.template_context()
+            f"{spec.name}/instructions.jinja",
+            action_templates=spec.action_templates(),
+            **spec.template_context(),
         )
         lists = spec.lists_valid_actions
         if mode == "fused":
@@ -67,8 +69,9 @@ class EvuProgram(dspy.Module):
                 self.decide_first = dspy.Predict(fuse(variant.steps, first, self.instructions, "DecideFirst"))
         else:
             inputs = context_fields(variant.keeps_belief, False, first=True, lists_actions=lists)
-            for step, signature in zip(variant.steps, chain(variant.steps, inputs, self.instructions, strict_estimate),
-                                       strict=True):
+            for step, signature in zip(
+                variant.steps, chain(variant.steps, inputs, self.instructions, strict_estimate), strict=True
+            ):
                 if hasattr(self, step.name):
                     raise EvuError(f"step name {step.name!r} clashes with a program attribute")
                 setattr(self, step.name, dspy.Predict(signature))
@@ -90,8 +93,14 @@ class EvuProgram(dspy.Module):
         lm = dspy.settings.lm
         fields = grammar.fields_from_signature(predictor.signature)
         actions = valid if self.constrain == "actions" else None
-        templates = [a.template for a in self.spec.action_templates()] if self.constrain == "actions" else None
-        mode = "actions" if "action" in predictor.signature.output_fields and self.constrain == "actions" else "format"
+        templates = (
+            [a.template for a in self.spec.action_templates()] if self.constrain == "actions" else None
+        )
+        mode = (
+            "actions"
+            if "action" in predictor.signature.output_fields and self.constrain == "actions"
+            else "format"
+        )
         gbnf = grammar.build_gbnf(fields, mode=mode, actions=actions, action_templates=templates)
         return grammar.constraint_kwargs(getattr(lm, "model", ""), gbnf)
 
@@ -136,9 +145,18 @@ class EvuProgram(dspy.Module):
                 last = StepResult(observation=NO_ACTION_OBSERVATION, valid=False, score=last.score)
             plan = plan or fields.get("plan", "")
             records.append(
-                StepRecord(t=t, fields=fields, action=action, valid=last.valid, observation=last.observation,
-                           reward=last.reward, score=last.score, done=last.done, parse_error=parse_error,
-                           calls=meter.take())
+                StepRecord(
+                    t=t,
+                    fields=fields,
+                    action=action,
+                    valid=last.valid,
+                    observation=last.observation,
+                    reward=last.reward,
+                    score=last.score,
+                    done=last.done,
+                    parse_error=parse_error,
+                    calls=meter.take(),
+                )
             )
             turns.append(Turn(t, action, last.observation, fields))
             observation = last.observation

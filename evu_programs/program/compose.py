@@ -47,7 +47,9 @@ def _output(info) -> tuple[type, dspy.OutputField]:
     return info.annotation, dspy.OutputField(desc=info.json_schema_extra["desc"])
 
 
-def fuse(steps: Sequence[Step], inputs: Sequence[str], env_instructions: str, name: str) -> type[dspy.Signature]:
+def fuse(
+    steps: Sequence[Step], inputs: Sequence[str], env_instructions: str, name: str
+) -> type[dspy.Signature]:
     """One signature holding every step's outputs in step order (the paper's prompting setting)."""
     fields: dict[str, tuple] = {n: _input(n) for n in inputs}
     for step in steps:

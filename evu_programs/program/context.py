@@ -50,8 +50,11 @@ class ContextPolicy:
         blocks = []
         for i, turn in enumerate(window):
             lines = [f"Step {turn.t + 1}"]
-            lines += [f"{name.replace('_', ' ').capitalize()}: {turn.fields[name]}"
-                      for name in self.reasoning_fields if turn.fields.get(name)]
+            lines += [
+                f"{name.replace('_', ' ').capitalize()}: {turn.fields[name]}"
+                for name in self.reasoning_fields
+                if turn.fields.get(name)
+            ]
             lines.append(f"Action: {turn.action or '(no action)'}")
             if i < len(window) - 1:  # the last turn's result is the current observation
                 lines.append(f"Result: {turn.observation}")

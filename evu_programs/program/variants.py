@@ -127,7 +127,9 @@ def get_variant(name: str) -> Variant:
     base, _, intervention = key.partition("+")
     if base not in BASES or (intervention and intervention not in INTERVENTIONS):
         raise UnknownNameError("variant", name, variants())
-    return Variant(key, base=BASES[base](), intervention=INTERVENTIONS[intervention]() if intervention else ())
+    return Variant(
+        key, base=BASES[base](), intervention=INTERVENTIONS[intervention]() if intervention else ()
+    )
 
 
 def register_variant(variant: Variant, *, replace: bool = False) -> Variant:

@@ -75,7 +75,8 @@ class TextAdapter(Adapter):
         missing_field_message: str | None = None,
     ) -> str:
         return "\n".join(
-            f"{field_label(n)}: {outputs.get(n, missing_field_message) or ''}" for n in signature.output_fields
+            f"{field_label(n)}: {outputs.get(n, missing_field_message) or ''}"
+            for n in signature.output_fields
         )
 
     def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:

@@ -21,7 +21,9 @@ class LMCall(BaseModel):
     completion: str = Field(default="", description="The raw completion text.")
     prompt_tokens: int = 0
     completion_tokens: int = 0
-    cached: bool = Field(default=False, description="Served from DSPy's cache; tokens are the original call's.")
+    cached: bool = Field(
+        default=False, description="Served from DSPy's cache; tokens are the original call's."
+    )
     latency_s: float = 0.0
     constraint: str = Field(default="none", description="Decoding constraint: none, format or actions.")
 
@@ -101,7 +103,9 @@ class RunManifest(BaseModel):
     adapter: str = "text"
     constrain: str = "none"
     cache_dir: str | None = None
-    generated_data: bool = Field(default=False, description="Tasks are offline generated games, not benchmark.")
+    generated_data: bool = Field(
+        default=False, description="Tasks are offline generated games, not benchmark."
+    )
     versions: dict[str, str] = Field(default_factory=dict)
     git_revision: str | None = None
     n_tasks: int = 0

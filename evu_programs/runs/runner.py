@@ -18,8 +18,8 @@ from evu_programs.envs.registry import get_spec
 from evu_programs.envs.registry import tasks as load_tasks
 from evu_programs.errors import EvuError, UnknownNameError
 from evu_programs.lm.configure import configure_cache, describe_lm, is_local, make_lm
-from evu_programs.program.build import build
 from evu_programs.program.agent import CONSTRAINTS, MODES
+from evu_programs.program.build import build
 from evu_programs.program.variants import Variant, get_variant
 from evu_programs.runs.episode import play_episode
 from evu_programs.runs.records import EpisodeRecord, RunManifest
@@ -27,8 +27,17 @@ from evu_programs.runs.store import RunStore
 
 __all__ = ["run", "RunResult"]
 
-_VERSIONED = ("evu-programs", "dspy", "litellm", "pydantic", "scienceworld", "alfworld", "textworld",
-              "virtualhome-eval", "xllamacpp")
+_VERSIONED = (
+    "evu-programs",
+    "dspy",
+    "litellm",
+    "pydantic",
+    "scienceworld",
+    "alfworld",
+    "textworld",
+    "virtualhome-eval",
+    "xllamacpp",
+)
 
 
 class RunResult(BaseModel):
@@ -58,8 +67,9 @@ def _versions() -> dict[str, str]:
 def _git_revision() -> str | None:
     try:
         root = Path(__file__).resolve().parents[2]
-        done = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=5)
+        done = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
         return done.stdout.strip() or None if done.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
@@ -120,7 +130,9 @@ def run(
     finished: list[EpisodeRecord] = []
     if store.existing():
         if not resume:
-            raise EvuError(f"{store.episodes_path} already holds episodes: pass --resume or choose a new --out")
+            raise EvuError(
+                f"{store.episodes_path} already holds episodes: pass --resume or choose a new --out"
+            )
         finished = [r for r in store.existing() if r.error is None]
         store.keep_only(finished)  # drops errored episodes and any torn line
     done_ids = {r.episode_id for r in finished}
@@ -128,16 +140,36 @@ def run(
 
     configure_cache(cache_dir)
     lm, constraint = _resolve_lm(model, constrain)
-    program = build(variant, env=spec, mode=mode, history=history, max_steps=max_steps, adapter=adapter,
-                    constrain=constraint, env_options=env_options)
+    program = build(
+        variant,
+        env=spec,
+        mode=mode,
+        history=history,
+        max_steps=max_steps,
+        adapter=adapter,
+        constrain=constraint,
+        env_options=env_options,
+    )
     model_name, lm_kwargs = describe_lm(lm)
     manifest = RunManifest(
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        env=spec.name, variant=program.variant.name, mode=mode, split=split,
-        split_file=str(split_file) if split_file else None, limit=limit, max_steps=max_steps, history=history,
-        model=model_name, lm_kwargs=lm_kwargs, adapter=adapter, constrain=constraint,
-        cache_dir=str(cache_dir) if cache_dir else None, generated_data=any(t.generated for t in chosen),
-        versions=_versions(), git_revision=_git_revision(), n_tasks=len(chosen),
+        env=spec.name,
+        variant=program.variant.name,
+        mode=mode,
+        split=split,
+        split_file=str(split_file) if split_file else None,
+        limit=limit,
+        max_steps=max_steps,
+        history=history,
+        model=model_name,
+        lm_kwargs=lm_kwargs,
+        adapter=adapter,
+        constrain=constraint,
+        cache_dir=str(cache_dir) if cache_dir else None,
+        generated_data=any(t.generated for t in chosen),
+        versions=_versions(),
+        git_revision=_git_revision(),
+        n_tasks=len(chosen),
     )
     store.write_manifest(manifest)
     if on_start:
@@ -157,4 +189,3 @@ def run(
     order = {t.id: i for i, t in enumerate(chosen)}
     records.sort(key=lambda r: order.get(r.episode_id, len(order)))
     return RunResult(out=store.out, manifest=manifest, records=records)
-

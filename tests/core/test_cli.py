@@ -11,8 +11,13 @@ import pytest
 
 def evu(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
     env = dict(os.environ, OPENAI_API_KEY="sk-clitest0123456789abcdefghij")
-    return subprocess.run([sys.executable, "-m", "evu_programs", *args], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "evu_programs", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def test_variants_and_envs():

@@ -31,11 +31,15 @@ def test_belief_of_step_t_is_in_prompt_of_step_t_plus_1(mode, sw_spec, gold_task
     with dspy.context(lm=ScriptedLM(gold_responder(gold[:4], filler=_numbered_filler()))):
         pred = program(task=task)
     steps = pred.trajectory
-    for before, after in zip(steps, steps[1:]):
+    for before, after in zip(steps, steps[1:], strict=False):
         belief = before.fields["belief_state"]
-        assert belief and all(belief in _user_text(c) for c in after.calls if c.step in ("decide", "estimate"))
+        assert belief and all(
+            belief in _user_text(c) for c in after.calls if c.step in ("decide", "estimate")
+        )
         # and not a belief from further back
-        assert all(belief not in _user_text(c) for c in before.calls if c.step in ("decide", "estimate", "verify"))
+        assert all(
+            belief not in _user_text(c) for c in before.calls if c.step in ("decide", "estimate", "verify")
+        )
 
 
 def test_strict_estimate_prompt_lacks_new_observation(sw_spec, gold_task):
@@ -43,7 +47,7 @@ def test_strict_estimate_prompt_lacks_new_observation(sw_spec, gold_task):
     program = evu.build("react+evu", env=sw_spec, mode="chained")
     with dspy.context(lm=ScriptedLM(gold_responder(gold[:3]))):
         pred = program(task=task)
-    for previous, record in zip(pred.trajectory, pred.trajectory[1:]):
+    for previous, record in zip(pred.trajectory, pred.trajectory[1:], strict=False):
         new_observation = previous.observation
         by_step = {c.step: _user_text(c) for c in record.calls}
         assert new_observation not in by_step["estimate"]

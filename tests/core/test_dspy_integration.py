@@ -15,8 +15,15 @@ def test_named_predictors_fused_and_chained(sw_spec):
     fused = evu.build("plan-and-act+evu", env=sw_spec, mode="fused")
     assert [n for n, _ in fused.named_predictors()] == ["decide", "decide_first"]
     assert list(fused.decide_first.signature.output_fields) == [
-        "expectation", "verification", "belief_state", "plan", "action"]
-    assert "plan" not in fused.decide.signature.output_fields and "plan" in fused.decide.signature.input_fields
+        "expectation",
+        "verification",
+        "belief_state",
+        "plan",
+        "action",
+    ]
+    assert (
+        "plan" not in fused.decide.signature.output_fields and "plan" in fused.decide.signature.input_fields
+    )
     chained = evu.build("react+evu", env=sw_spec, mode="chained")
     assert [n for n, _ in chained.named_predictors()] == ["estimate", "verify", "update", "think", "act"]
     assert "observation" not in chained.estimate.signature.input_fields
@@ -37,8 +44,12 @@ def test_evaluate_and_save_load(sw_spec, gold_task, tmp_path):
     program = evu.build("react+evu", env=sw_spec)
     devset = [dspy.Example(task=task).with_inputs("task")]
     with dspy.context(lm=ScriptedLM(gold_responder(gold))):
-        result = dspy.Evaluate(devset=devset, metric=lambda ex, pred, trace=None: pred.success, num_threads=1,
-                               display_progress=False)(program)
+        result = dspy.Evaluate(
+            devset=devset,
+            metric=lambda ex, pred, trace=None: pred.success,
+            num_threads=1,
+            display_progress=False,
+        )(program)
     assert result.score == 100.0
     program.decide.signature = program.decide.signature.with_instructions("Changed instructions.")
     program.save(tmp_path / "program.json")

@@ -28,12 +28,19 @@ def test_signatures_import_nothing_of_ours():
 
 def test_envs_never_import_the_agent():
     for path, names in _imports(ROOT / "evu_programs" / "envs").items():
-        bad = [n for n in names if n.startswith(("evu_programs.program", "evu_programs.runs", "evu_programs.cli"))]
+        bad = [
+            n
+            for n in names
+            if n.startswith(("evu_programs.program", "evu_programs.runs", "evu_programs.cli"))
+        ]
         assert not bad, (path, bad)
 
 
 def test_agent_never_imports_a_concrete_env():
     for path, names in _imports(ROOT / "evu_programs" / "program").items():
-        concrete = [n for n in names if n.startswith("evu_programs.envs.") and n.split(".")[2] not in ("base",
-                                                                                                      "registry")]
+        concrete = [
+            n
+            for n in names
+            if n.startswith("evu_programs.envs.") and n.split(".")[2] not in ("base", "registry")
+        ]
         assert not concrete, (path, concrete)

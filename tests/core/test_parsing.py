@@ -12,8 +12,11 @@ FIELDS = ["expectation", "verification", "belief_state", "thought", "action"]
 @pytest.mark.parametrize(
     "completion, field, value",
     [
-        ("Expectation: a\nVerification: b\nBelief State: c\nThought: d\nAction: go to kitchen", "action",
-         "go to kitchen"),
+        (
+            "Expectation: a\nVerification: b\nBelief State: c\nThought: d\nAction: go to kitchen",
+            "action",
+            "go to kitchen",
+        ),
         ("expectation: a\nACTION: open door to hallway", "action", "open door to hallway"),
         ("**Belief State:** I am in the hall\n**Action:** `look around`", "belief_state", "I am in the hall"),
         ("**Belief State:** I am in the hall\n**Action:** `look around`", "action", "look around"),
@@ -21,8 +24,11 @@ FIELDS = ["expectation", "verification", "belief_state", "thought", "action"]
         ("```\nThought: x\nAction: pick up thermometer\n```", "action", "pick up thermometer"),
         ("Action: focus on apple\nAction: go to hallway", "action", "focus on apple"),
         ("Sure! Here is my answer.\nAction: wait1\nI hope this helps.", "action", "wait1"),
-        ("Belief State: in the kitchen,\nholding a cup\nAction: look around", "belief_state",
-         "in the kitchen,\nholding a cup"),
+        (
+            "Belief State: in the kitchen,\nholding a cup\nAction: look around",
+            "belief_state",
+            "in the kitchen,\nholding a cup",
+        ),
         ("- Verification: confirmed\n- Action: go to art studio", "verification", "confirmed"),
         ("Thought: x\nScore: 3\nAction: read book", "thought", "x"),
     ],
@@ -34,7 +40,12 @@ def test_reads_field(completion, field, value):
 
 @pytest.mark.parametrize(
     "completion",
-    ["", "This room is called the hallway. In it, you see: the agent", "Thought: I will go\nAction:", "Action: "],
+    [
+        "",
+        "This room is called the hallway. In it, you see: the agent",
+        "Thought: I will go\nAction:",
+        "Action: ",
+    ],
 )
 def test_no_action_recovered_is_empty(completion):
     values, missing = parse_labelled(completion, FIELDS)

@@ -26,16 +26,26 @@ def mock():
 
 
 def _mock_lm(server) -> dspy.LM:
-    return dspy.LM("openai/mock-evu", api_base=server.api_base, api_key=SECRET, temperature=0.0, max_tokens=200)
+    return dspy.LM(
+        "openai/mock-evu", api_base=server.api_base, api_key=SECRET, temperature=0.0, max_tokens=200
+    )
 
 
 def test_run_writes_manifest_and_episodes(sw_spec, gold_task, tmp_path):
     task, gold = gold_task
     out = tmp_path / "run"
-    result = evu.run("react+evu", env=sw_spec, tasks=[task], out=out, model=ScriptedLM(gold_responder(gold)),
-                     cache_dir=tmp_path / "cache")
+    result = evu.run(
+        "react+evu",
+        env=sw_spec,
+        tasks=[task],
+        out=out,
+        model=ScriptedLM(gold_responder(gold)),
+        cache_dir=tmp_path / "cache",
+    )
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["variant"] == "react+evu" and manifest["env"] == "scienceworld" and manifest["n_tasks"] == 1
+    assert (
+        manifest["variant"] == "react+evu" and manifest["env"] == "scienceworld" and manifest["n_tasks"] == 1
+    )
     assert manifest["versions"]["dspy"] and manifest["schema_version"] == 1
     lines = (out / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 1
@@ -48,8 +58,14 @@ def test_run_writes_manifest_and_episodes(sw_spec, gold_task, tmp_path):
 
 def test_refuses_to_overwrite_without_resume(sw_spec, gold_task, tmp_path):
     task, gold = gold_task
-    evu.run("nothinking", env=sw_spec, tasks=[task], out=tmp_path, model=ScriptedLM(gold_responder(gold)),
-            cache_dir=tmp_path / "c")
+    evu.run(
+        "nothinking",
+        env=sw_spec,
+        tasks=[task],
+        out=tmp_path,
+        model=ScriptedLM(gold_responder(gold)),
+        cache_dir=tmp_path / "c",
+    )
     with pytest.raises(evu.EvuError, match="--resume"):
         evu.run("nothinking", env=sw_spec, tasks=[task], out=tmp_path, model=ScriptedLM(gold_responder(gold)))
 
@@ -66,7 +82,9 @@ def test_identical_rerun_is_served_from_cache(two_tasks, tmp_path, mock):
     second = evu.run("react+evu", out=tmp_path / "b", model=_mock_lm(mock), **kwargs)
     assert mock.requests() == asked  # no provider call on the identical re-run
     assert all(c.cached for r in second.records for s in r.trajectory for c in s.calls)
-    assert [r.trajectory[-1].action for r in second.records] == [r.trajectory[-1].action for r in first.records]
+    assert [r.trajectory[-1].action for r in second.records] == [
+        r.trajectory[-1].action for r in first.records
+    ]
     for path in (tmp_path / "a").iterdir():
         assert SECRET not in path.read_text()
 
@@ -80,8 +98,13 @@ def test_resume_redoes_errored_and_torn_episodes_only(sw_spec, two_tasks, tmp_pa
     errored = json.loads(second) | {"error": "RuntimeError: killed", "trajectory": []}
     episodes.write_text(first + "\n" + json.dumps(errored) + "\n" + first[: len(first) // 2])  # torn tail
     before = mock.requests()
-    result = evu.run("nothinking", out=out, model=_mock_lm(mock), resume=True,
-                     **(kwargs | {"cache_dir": tmp_path / "fresh-cache"}))
+    result = evu.run(
+        "nothinking",
+        out=out,
+        model=_mock_lm(mock),
+        resume=True,
+        **(kwargs | {"cache_dir": tmp_path / "fresh-cache"}),
+    )
     assert mock.requests() == before + 1  # only the errored episode was played again
     ids = [json.loads(line)["episode_id"] for line in episodes.read_text().splitlines()]
     assert sorted(ids) == sorted(t.id for t in two_tasks)  # each once, the torn line gone
@@ -92,8 +115,15 @@ def test_episode_error_is_recorded_and_run_goes_on(sw_spec, two_tasks, tmp_path)
     def broken(messages):
         raise RuntimeError(f"provider exploded with key {SECRET}")
 
-    result = evu.run("nothinking", env=sw_spec, tasks=two_tasks, out=tmp_path, model=ScriptedLM(broken),
-                     max_steps=1, cache_dir=tmp_path / "c")
+    result = evu.run(
+        "nothinking",
+        env=sw_spec,
+        tasks=two_tasks,
+        out=tmp_path,
+        model=ScriptedLM(broken),
+        max_steps=1,
+        cache_dir=tmp_path / "c",
+    )
     assert result.errors == 2
     text = (tmp_path / "episodes.jsonl").read_text()
     assert "provider exploded" in text and SECRET not in text

@@ -20,7 +20,9 @@ def _pairs(tasks):
 def test_unseen_equals_the_paper_list(shared_dir):
     listed = json.loads((shared_dir / "data/scienceworld/test_indices_filtered.json").read_text())
     assert len(listed) == 161
-    assert _pairs(evu.tasks("scienceworld", split="unseen")) == sorted((normalise_task_name(n), v) for n, v in listed)
+    assert _pairs(evu.tasks("scienceworld", split="unseen")) == sorted(
+        (normalise_task_name(n), v) for n, v in listed
+    )
 
 
 def test_step_limits_equal_the_paper_figures(shared_dir):

@@ -62,8 +62,11 @@ class _Catalogue:
             if key not in self._variations:
                 engine = self._get()
                 engine.load(task, 0, "")
-                getter = {"train": engine.get_variations_train, "dev": engine.get_variations_dev,
-                          "test": engine.get_variations_test}[split]
+                getter = {
+                    "train": engine.get_variations_train,
+                    "dev": engine.get_variations_dev,
+                    "test": engine.get_variations_test,
+                }[split]
                 self._variations[key] = sorted(int(v) for v in getter())
             return self._variations[key]
 
@@ -118,7 +121,11 @@ class ScienceWorldSpec(EnvSpec):
     def tasks(self, split: str, split_file: Path | None = None) -> list[Task]:
         if split_file is not None:
             return self._from_file(split_file, split)
-        rule = {"unseen": ("test", UNSEEN_PER_SUBTASK), "seen": ("dev", SEEN_PER_SUBTASK), "train": ("train", None)}
+        rule = {
+            "unseen": ("test", UNSEEN_PER_SUBTASK),
+            "seen": ("dev", SEEN_PER_SUBTASK),
+            "train": ("train", None),
+        }
         engine_split, per_task = rule[split]
         found = []
         for name in KEPT_SUBTASKS:
