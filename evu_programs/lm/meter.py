@@ -2,10 +2,14 @@
 
 A `CallMeter` is a DSPy callback installed with `dspy.context` around one decision, so
 it sees only that thread's calls; fresh-call tokens come from DSPy's usage tracker, and a
-call that added no usage was served from the cache."""
+call that added no usage was served from the cache. DSPy's cache keeps no usage, so the
+meter files each fresh call's usage in that same cache under a key of its own, and a cached
+call reports the tokens of the call it replays (flagged `cached`, never as zero)."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -22,6 +26,13 @@ __all__ = ["CallMeter"]
 
 def _usage_count(tracker: UsageTracker) -> int:
     return sum(len(v) for v in tracker.usage_data.values())
+
+
+def _usage_key(instance: Any, messages: list[dict[str, Any]], kwargs: dict[str, Any]) -> dict[str, str]:
+    settings = {**getattr(instance, "kwargs", {}), **kwargs}
+    settings = {k: v for k, v in settings.items() if not k.startswith("api_") and k != "base_url"}
+    blob = json.dumps([getattr(instance, "model", ""), messages, settings], sort_keys=True, default=str)
+    return {"evu_usage_of": hashlib.sha256(blob.encode()).hexdigest()}
 
 
 def _completion_text(outputs: Any) -> str:
@@ -51,13 +62,19 @@ class CallMeter(BaseCallback):
 
     def on_lm_start(self, call_id: str, instance: Any, inputs: dict[str, Any]) -> None:
         messages = inputs.get("messages") or [{"role": "user", "content": inputs.get("prompt") or ""}]
-        self._open[call_id] = (time.perf_counter(), _usage_count(self._tracker), list(messages))
+        key = _usage_key(instance, list(messages), dict(inputs.get("kwargs") or {}))
+        self._open[call_id] = (time.perf_counter(), _usage_count(self._tracker), list(messages), key)
 
     def on_lm_end(self, call_id: str, outputs: Any | None, exception: Exception | None = None) -> None:
-        started, before, messages = self._open.pop(call_id, (time.perf_counter(), 0, []))
+        started, before, messages, key = self._open.pop(call_id, (time.perf_counter(), 0, [], None))
         fresh = [u for entries in self._tracker.usage_data.values() for u in entries]
         fresh = fresh[before:] if len(fresh) > before else []
         usage = fresh[-1] if fresh else {}
+        if key is not None and exception is None and dspy.cache is not None:
+            if fresh:
+                dspy.cache.put(key, {k: usage.get(k) for k in ("prompt_tokens", "completion_tokens")})
+            else:
+                usage = dspy.cache.get(key) or {}
         self.calls.append(
             LMCall(
                 step=self._step,

@@ -37,6 +37,8 @@ def play_episode(program: EvuProgram, task: Task, lm: dspy.BaseLM, model: str) -
         prompt_tokens=sum(c.prompt_tokens for c in calls),
         completion_tokens=sum(c.completion_tokens for c in calls),
         cached_calls=sum(c.cached for c in calls),
+        cached_prompt_tokens=sum(c.prompt_tokens for c in calls if c.cached),
+        cached_completion_tokens=sum(c.completion_tokens for c in calls if c.cached),
         lm_calls=len(calls),
         lm_latency_s=sum(c.latency_s for c in calls),
         wall_time_s=time.perf_counter() - started,

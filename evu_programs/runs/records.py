@@ -70,9 +70,11 @@ class EpisodeRecord(BaseModel):
         "step limit, whatever the score. Reported for comparison with published numbers only.",
     )
     invalid_actions: int = 0
-    prompt_tokens: int = 0
+    prompt_tokens: int = Field(default=0, description="All calls, cached ones included (as originally billed).")
     completion_tokens: int = 0
     cached_calls: int = 0
+    cached_prompt_tokens: int = Field(default=0, description="The part of prompt_tokens served from the cache.")
+    cached_completion_tokens: int = 0
     lm_calls: int = 0
     lm_latency_s: float = 0.0
     wall_time_s: float = 0.0

@@ -11,9 +11,10 @@ pytestmark = pytest.mark.local_model
 
 
 @pytest.fixture(scope="module")
-def local():
-    from evu_programs.lm.configure import make_lm
+def local(tmp_path_factory):
+    from evu_programs.lm.configure import configure_cache, make_lm
 
+    configure_cache(tmp_path_factory.mktemp("cache"))
     return make_lm("local", max_tokens=96)
 
 

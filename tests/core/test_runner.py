@@ -81,7 +81,12 @@ def test_identical_rerun_is_served_from_cache(two_tasks, tmp_path, mock):
     assert asked == 4 and all(not c.cached for r in first.records for s in r.trajectory for c in s.calls)
     second = evu.run("react+evu", out=tmp_path / "b", model=_mock_lm(mock), **kwargs)
     assert mock.requests() == asked  # no provider call on the identical re-run
-    assert all(c.cached for r in second.records for s in r.trajectory for c in s.calls)
+    replayed = [c for r in second.records for s in r.trajectory for c in s.calls]
+    original = [c for r in first.records for s in r.trajectory for c in s.calls]
+    assert all(c.cached for c in replayed)
+    # a cached call reports the tokens of the call it replays, not zero
+    assert [c.prompt_tokens for c in replayed] == [c.prompt_tokens for c in original]
+    assert all(c.prompt_tokens > 0 for c in replayed)
     assert [r.trajectory[-1].action for r in second.records] == [
         r.trajectory[-1].action for r in first.records
     ]
