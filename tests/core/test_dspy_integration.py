@@ -105,3 +105,20 @@ def test_no_lm_configured_is_a_clear_error(sw_spec, gold_task):
     program = evu.build("react", env=sw_spec)
     with dspy.context(lm=None), pytest.raises(evu.EvuError, match="no LM configured"):
         program(task=gold_task[0])
+
+
+@pytest.mark.parametrize(
+    "adapter, reply",
+    [
+        ("chat", "[[ ## thought ## ]]\nlook first\n\n[[ ## action ## ]]\nlook around\n\n[[ ## completed ## ]]"),
+        ("json", '{"thought": "look first", "action": "look around"}'),
+    ],
+)
+def test_dspy_adapters_remain_selectable(adapter, reply, sw_spec, gold_task):
+    program = evu.build("react", env=sw_spec, adapter=adapter, max_steps=1)
+    lm = ScriptedLM(lambda messages: reply)
+    with dspy.context(lm=lm):
+        pred = program(task=gold_task[0])
+    assert pred.trajectory[0].action == "look around" and pred.trajectory[0].valid
+    assert pred.trajectory[0].fields == {"thought": "look first"}
+    assert "Reply in exactly this format" not in lm.requests[0][0]["content"]  # DSPy's own format
