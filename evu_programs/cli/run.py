@@ -27,6 +27,7 @@ def run_command(
     model: Annotated[str, typer.Option(help="'local' (embedded) or a LiteLLM model string")] = "local",
     constrain: Annotated[str | None, typer.Option(help="none, format or actions")] = None,
     adapter: Annotated[str, typer.Option(help="text, chat or json")] = "text",
+    engine: Annotated[str | None, typer.Option(help="DSPy transport: auto or litellm")] = None,
     workers: Annotated[int, typer.Option(help="episodes played in parallel")] = 1,
     resume: Annotated[bool, typer.Option(help="keep finished episodes, redo errored ones")] = False,
     cache_dir: Annotated[Path | None, typer.Option(envvar="EVU_CACHE_DIR", help="DSPy disk cache")] = None,
@@ -76,6 +77,7 @@ def run_command(
             cache_dir=cache_dir,
             adapter=adapter,
             constrain=constrain,
+            engine=engine,
             on_episode=finished,
             on_start=started,
         )

@@ -15,6 +15,7 @@ from evu_programs.errors import EvuError
 
 __all__ = ["make_lm", "configure_cache", "default_cache_dir", "describe_lm", "is_local"]
 
+_configured: Path | None = None
 _SECRET_KWARGS = {"api_key", "api_base", "base_url", "azure_ad_token", "aws_secret_access_key", "headers"}
 
 
@@ -26,9 +27,13 @@ def default_cache_dir() -> Path:
 
 def configure_cache(cache_dir: str | Path | None = None) -> Path:
     """Point DSPy's disk cache (diskcache) at `cache_dir` (default: `default_cache_dir()`)."""
-    path = Path(cache_dir) if cache_dir else default_cache_dir()
+    global _configured
+    path = (Path(cache_dir) if cache_dir else default_cache_dir()).resolve()
+    if path == _configured:  # re-opening DSPy's cache costs ~0.3 s; nothing to change
+        return path
     path.mkdir(parents=True, exist_ok=True)
     dspy.configure_cache(enable_disk_cache=True, enable_memory_cache=True, disk_cache_dir=str(path))
+    _configured = path
     return path
 
 
@@ -37,9 +42,17 @@ def is_local(model: str) -> bool:
 
 
 def make_lm(
-    model: str, *, temperature: float = 0.0, max_tokens: int | None = None, **kwargs: Any
+    model: str,
+    *,
+    temperature: float = 0.0,
+    max_tokens: int | None = None,
+    engine: str | None = None,
+    **kwargs: Any,
 ) -> dspy.BaseLM:
-    """A DSPy LM for `model`; unknown providers fail here with a one-line `EvuError`."""
+    """A DSPy LM for `model`; unknown providers fail here with a one-line `EvuError`.
+
+    `engine` is DSPy's transport choice: None/"auto" lets DSPy pick (its own client for
+    OpenAI-compatible endpoints, LiteLLM for the rest); "litellm" sends every call through LiteLLM."""
     if is_local(model):
         from evu_programs.lm.local import local_lm
 
@@ -54,10 +67,16 @@ def make_lm(
         raise EvuError(
             f"unknown model {model!r}: give a LiteLLM model string such as 'openai/gpt-4o-mini', or 'local'"
         ) from exc
-    return dspy.LM(model, temperature=temperature, max_tokens=max_tokens or 1024, **kwargs)
+    if engine not in (None, "auto", "litellm", "lm15"):
+        raise EvuError(f"unknown engine {engine!r}; valid: auto, litellm, lm15")
+    extra = {"engine": engine} if engine and engine != "auto" else {}
+    return dspy.LM(model, temperature=temperature, max_tokens=max_tokens or 1024, **extra, **kwargs)
 
 
 def describe_lm(lm: dspy.BaseLM) -> tuple[str, dict[str, Any]]:
     """The model name and its request settings with every credential and endpoint removed."""
     kwargs = {k: v for k, v in getattr(lm, "kwargs", {}).items() if k not in _SECRET_KWARGS and v is not None}
+    engine = getattr(lm, "engine", None)
+    if isinstance(engine, str):
+        kwargs["engine"] = engine
     return str(getattr(lm, "model", type(lm).__name__)), kwargs

@@ -75,14 +75,17 @@ def _git_revision() -> str | None:
         return None
 
 
-def _resolve_lm(model: str | dspy.BaseLM | None, constrain: str | None) -> tuple[dspy.BaseLM, str]:
+def _resolve_lm(
+    model: str | dspy.BaseLM | None, constrain: str | None, engine: str | None = None
+) -> tuple[dspy.BaseLM, str]:
     if isinstance(model, dspy.BaseLM):
         return model, constrain or "none"
     if model is None and dspy.settings.lm is not None:
         return dspy.settings.lm, constrain or "none"
     model = model or "local"
     # small local models write no usable field unless decoding is constrained (DESIGN §5)
-    return make_lm(model), constrain or ("actions" if is_local(model) else "none")
+    lm = make_lm(model) if is_local(model) else make_lm(model, engine=engine)
+    return lm, constrain or ("actions" if is_local(model) else "none")
 
 
 def run(
@@ -103,6 +106,7 @@ def run(
     cache_dir: str | Path | None = None,
     adapter: str = "text",
     constrain: str | None = None,
+    engine: str | None = None,
     env_options: dict[str, Any] | None = None,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
@@ -112,7 +116,8 @@ def run(
     `model` is a LiteLLM model string, "local", a `dspy.LM`, or None for the LM configured in
     DSPy (else the embedded local model). `resume` keeps finished episodes and redoes errored
     ones; without it an existing non-empty run directory is refused. `constrain` defaults to
-    "actions" for the embedded model and "none" otherwise."""
+    "actions" for the embedded model and "none" otherwise; `engine="litellm"` forces LiteLLM as
+    the transport for a model string."""
     if workers < 1:
         raise EvuError("workers must be at least 1")
     spec = env if isinstance(env, EnvSpec) else get_spec(env)
@@ -139,7 +144,7 @@ def run(
     todo = [t for t in chosen if t.id not in done_ids]
 
     configure_cache(cache_dir)
-    lm, constraint = _resolve_lm(model, constrain)
+    lm, constraint = _resolve_lm(model, constrain, engine)
     program = build(
         variant,
         env=spec,

@@ -132,3 +132,53 @@ def test_episode_error_is_recorded_and_run_goes_on(sw_spec, two_tasks, tmp_path)
     assert result.errors == 2
     text = (tmp_path / "episodes.jsonl").read_text()
     assert "provider exploded" in text and SECRET not in text
+
+
+_KILLABLE_RUN = """
+import sys
+import dspy
+import evu_programs as evu
+from evu_programs.envs.scienceworld.spec import ScienceWorldSpec
+spec = ScienceWorldSpec()
+tasks = [t for t in spec.tasks("unseen") if t.name == "find-animal"][:3]
+lm = dspy.LM("openai/mock-evu", api_base=sys.argv[1], api_key="mock", temperature=0.0, max_tokens=100)
+evu.run("nothinking", env=spec, tasks=tasks, out=sys.argv[2], model=lm, max_steps=3, cache_dir=sys.argv[3])
+"""
+
+
+def test_resume_after_sigkill(two_tasks, tmp_path):
+    """A run killed with SIGKILL mid-episode resumes: finished episodes stay, none appears twice."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from evu_programs.envs.scienceworld.spec import ScienceWorldSpec
+
+    out, cache = tmp_path / "run", tmp_path / "cache"
+    with MockServer(latency=0.4) as server:
+        child = subprocess.Popen([sys.executable, "-c", _KILLABLE_RUN, server.api_base, str(out), str(cache)],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        episodes = out / "episodes.jsonl"
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and child.poll() is None:
+            if episodes.exists() and episodes.read_text().count("\n") >= 1:
+                break
+            time.sleep(0.1)
+        time.sleep(0.5)  # well inside the next episode
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait()
+        kept = [json.loads(line)["episode_id"] for line in episodes.read_text().splitlines() if line.strip()]
+        assert 1 <= len(kept) < 3
+        spec = ScienceWorldSpec()
+        tasks = [t for t in spec.tasks("unseen") if t.name == "find-animal"][:3]
+        lm = dspy.LM("openai/mock-evu", api_base=server.api_base, api_key="mock", temperature=0.0, max_tokens=100)
+        before = server.requests()
+        result = evu.run("nothinking", env=spec, tasks=tasks, out=out, model=lm, max_steps=3, cache_dir=cache,
+                         resume=True)
+        replayed = server.requests() - before
+    ids = [json.loads(line)["episode_id"] for line in episodes.read_text().splitlines()]
+    assert sorted(ids) == sorted(t.id for t in tasks)  # each exactly once
+    assert len(result.records) == 3 and all(r.error is None for r in result.records)
+    assert replayed <= 3 * (3 - len(kept))  # finished episodes were not played again
