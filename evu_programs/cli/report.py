@@ -1,0 +1,38 @@
+"""`evu report RUN_DIR...`: the Table-1-style comparison of finished runs, as text, markdown, CSV, PNG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from evu_programs.cli.errors import user_errors
+from evu_programs.runs.report import build_comparison, load_runs, print_tables, to_markdown, write_csv
+
+__all__ = ["report"]
+
+
+@user_errors
+def report(
+    run_dirs: Annotated[
+        list[Path], typer.Argument(help="Run directories, or folders of them (e.g. an `evu bench` output).")
+    ],
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print GitHub markdown tables.")] = False,
+    csv: Annotated[Path | None, typer.Option("--csv", help="Also write one CSV line per table cell.")] = None,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Also draw ablation and cost bars into this PNG.")
+    ] = None,
+) -> None:
+    """Compare runs: methods as rows, env x split success rates as columns, +evu gains, cost."""
+    table = build_comparison(load_runs(run_dirs))  # EvuError (exit 2) on a missing dir or an empty run
+    if markdown:
+        typer.echo(to_markdown(table), nl=False)
+    else:
+        print_tables(table)
+    if csv is not None:
+        typer.echo(f"wrote {write_csv(table, csv)}", err=True)
+    if plot is not None:
+        from evu_programs.runs.plots import plot_comparison  # matplotlib only when asked for
+
+        typer.echo(f"wrote {plot_comparison(table, plot)}", err=True)

@@ -1,0 +1,164 @@
+"""Paper-style figures from a comparison: ablation bars and cost bars, drawn with matplotlib (Agg).
+
+Top row (Fig. 6 style): per environment, success rate of each belief intervention (NoneBI, DBI,
+OBI, ReflAct, VAGEN, EVU, and multi-reflection when present) grouped by base policy, pooled over
+that env's splits, with 95% Wilson intervals. Bottom row (Fig. 9 style): tokens per task, LM
+latency per task, grounding rate and turns, grouped the same way, pooled over all columns."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from evu_programs.errors import MissingDependencyError
+from evu_programs.runs.metrics import SplitSummary, wilson_interval
+from evu_programs.runs.report import INTERVENTIONS, Comparison, TableRow, split_variant
+
+__all__ = ["plot_comparison"]
+
+BASE_NAMES = {"nothinking": "NoThinking", "react": "ReAct", "plan-and-act": "Plan-and-Act"}
+INTERVENTION_NAMES = {
+    "": "NoneBI",
+    "dbi": "DBI",
+    "obi": "OBI",
+    "reflact": "ReflAct",
+    "vagen": "VAGEN",
+    "multi-reflection": "Multi-Refl.",
+    "evu": "EVU",
+}
+COLOURS = {
+    "": "#9e9e9e",
+    "dbi": "#8fb3d9",
+    "obi": "#5b8fc7",
+    "reflact": "#e6b35c",
+    "vagen": "#9c7fc4",
+    "multi-reflection": "#7fb88f",
+    "evu": "#c8453a",
+}
+
+COST_PANELS: tuple[tuple[str, Callable[[SplitSummary], float]], ...] = (
+    ("tokens / task", lambda s: s.tokens_per_task),
+    ("LM latency / task (s)", lambda s: s.lm_latency_per_task_s),
+    ("grounding rate", lambda s: s.grounding_rate),
+    ("turns", lambda s: s.mean_steps),
+)
+
+
+def _group_key(row: TableRow, vary: bool) -> str:
+    base, _ = split_variant(row.method.variant)
+    name = BASE_NAMES.get(base, base)
+    return f"{name}\n{row.method.model} {row.method.mode}" if vary else name
+
+
+def _layout(table: Comparison) -> tuple[list[str], list[str], dict[tuple[str, str], TableRow]]:
+    """Groups (bases) on the x axis, interventions as bars, and the row of each (group, bar)."""
+    methods = [r for r in table.rows if r.kind == "method"]
+    vary = len({(r.method.model, r.method.mode) for r in methods}) > 1
+    cells = {(_group_key(r, vary), split_variant(r.method.variant)[1]): r for r in methods}
+    groups = list(dict.fromkeys(_group_key(r, vary) for r in methods))  # rows are in display order
+    known = [i for i in INTERVENTIONS if any(b == i for _, b in cells)]
+    extra = sorted({b for _, b in cells} - set(INTERVENTIONS))
+    return groups, known + extra, cells
+
+
+def _pooled_rate(row: TableRow, env: str, generated: bool) -> tuple[float, float, float] | None:
+    """Success rate of a row over one env's columns, with its Wilson interval, or None."""
+    succ = fin = 0
+    for column, s in row.cells.items():
+        if column.env == env and column.generated == generated:
+            succ, fin = succ + s.successes, fin + s.finished
+    if not fin:
+        return None
+    lo, hi = wilson_interval(succ, fin)
+    return succ / fin, lo, hi
+
+
+def _bars(ax, groups, bars, value_of, labels: bool = False) -> None:  # noqa: ANN001 - matplotlib types
+    """Grouped bars; value_of(group, bar) -> (value, err_low, err_high) or None; `labels` writes
+    each bar's value at its foot."""
+    width = min(0.8 / max(len(bars), 1), 0.22)  # narrow bars stay narrow when there are few
+    for j, bar in enumerate(bars):
+        xs, ys, errs = [], [], [[], []]
+        for i, group in enumerate(groups):
+            got = value_of(group, bar)
+            if got is None:
+                continue
+            value, lo, hi = got
+            xs.append(i + width * (j - (len(bars) - 1) / 2))
+            ys.append(value)
+            errs[0].append(max(value - lo, 0.0))
+            errs[1].append(max(hi - value, 0.0))
+        if xs:
+            has_err = any(errs[0]) or any(errs[1])
+            drawn = ax.bar(
+                xs,
+                ys,
+                width * 0.95,
+                color=COLOURS.get(bar, "#555555"),
+                label=INTERVENTION_NAMES.get(bar, bar),
+                yerr=errs if has_err else None,
+                capsize=2 if has_err else 0,
+                error_kw={"elinewidth": 0.8, "alpha": 0.7},
+            )
+            if labels:
+                ax.bar_label(drawn, labels=[f"{y:.0f}" for y in ys], label_type="edge", padding=1, fontsize=6)
+    ax.set_xticks(range(len(groups)), groups, fontsize=8)
+    ax.set_xlim(-0.6, len(groups) - 0.4)
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_axisbelow(True)
+
+
+def plot_comparison(table: Comparison, out: str | Path, title: str | None = None) -> Path:
+    """Draw the ablation and cost panels of `table` into a PNG (or any format matplotlib knows)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise MissingDependencyError('plots need matplotlib: pip install -e ".[plots]"') from exc
+
+    groups, bars, cells = _layout(table)
+    envs = list(dict.fromkeys((c.env, c.generated) for c in table.columns))
+    fig = plt.figure(figsize=(max(10.0, 4.2 * len(envs)), 8.2), layout="constrained")
+    top, bottom = fig.subfigures(2, 1, height_ratios=[1.15, 1.0])
+    top_axes = top.subplots(1, len(envs), squeeze=False)[0]
+    for ax, (env, generated) in zip(top_axes, envs, strict=True):
+
+        def rate(group: str, bar: str, env: str = env, generated: bool = generated):
+            row = cells.get((group, bar))
+            got = row and _pooled_rate(row, env, generated)
+            return tuple(100 * v for v in got) if got else None
+
+        _bars(ax, groups, bars, rate, labels=True)
+        ax.set_title(f"{env}{' (generated)' if generated else ''}: success rate (%)", fontsize=10)
+        ax.set_ylim(0, 100)
+    top.suptitle("Belief interventions per base policy (95% Wilson intervals)", fontsize=11)
+
+    cost_axes = bottom.subplots(1, len(COST_PANELS), squeeze=False)[0]
+    for ax, (name, metric) in zip(cost_axes, COST_PANELS, strict=True):
+
+        def value(group: str, bar: str, metric: Callable[[SplitSummary], float] = metric):
+            row = cells.get((group, bar))
+            if row is None or row.pooled is None or not row.pooled.finished:
+                return None
+            v = metric(row.pooled)
+            return v, v, v
+
+        _bars(ax, groups, bars, value)
+        ax.set_title(name, fontsize=10)
+        if name.startswith("grounding"):
+            ax.set_ylim(0, 1.05)
+    bottom.suptitle("Cost per finished episode (pooled over envs and splits)", fontsize=11)
+
+    handles, labels = top_axes[0].get_legend_handles_labels()
+    if not handles:
+        handles, labels = cost_axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize=9, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=12, fontweight="bold")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

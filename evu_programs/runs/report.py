@@ -1,0 +1,373 @@
+"""Read run directories and lay their results out like the paper's Table 1.
+
+Rows are methods (variant, plus model and mode when those differ between runs); columns are
+env x split. After each `base+evu` row comes a gain row: its success rate minus its base's, in
+points. Runs on offline generated data (`manifest.generated_data`) get columns of their own,
+marked as such, so they are never mixed with benchmark runs. A second table gives the cost
+figures (tokens, latency, grounding, turns) and the legacy rate, clearly labelled."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pydantic import ValidationError
+from rich.console import Console
+from rich.table import Table
+
+from evu_programs.errors import EvuError, MissingDataError
+from evu_programs.runs.metrics import SplitSummary, summarize
+from evu_programs.runs.records import EpisodeRecord, RunManifest
+from evu_programs.runs.store import EPISODES, load_manifest, read_episodes
+
+__all__ = [
+    "BASES",
+    "INTERVENTIONS",
+    "Run",
+    "Column",
+    "Method",
+    "TableRow",
+    "Comparison",
+    "load_run",
+    "find_run_dirs",
+    "load_runs",
+    "split_variant",
+    "build_comparison",
+    "to_markdown",
+    "write_csv",
+    "print_tables",
+]
+
+#: Display order of base policies and belief interventions ("" = none).
+BASES = ("nothinking", "react", "plan-and-act")
+INTERVENTIONS = ("", "dbi", "obi", "reflact", "vagen", "multi-reflection", "evu")
+
+
+def load_run(run_dir: str | Path) -> tuple[RunManifest, list[EpisodeRecord]]:
+    """The manifest and the episodes of one run directory: a torn last line (a crash mid-write) is
+    skipped, and the last record per `episode_id` is kept."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise MissingDataError(f"run directory not found: {run_dir}")
+    try:
+        manifest = load_manifest(run_dir)
+    except (ValueError, ValidationError) as exc:
+        raise EvuError(f"unreadable manifest in {run_dir}: {str(exc).splitlines()[0]}") from exc
+    if manifest is None:
+        raise MissingDataError(f"not a run directory (no manifest.json): {run_dir}")
+    return manifest, read_episodes(run_dir / EPISODES)
+
+
+def find_run_dirs(paths: Iterable[str | Path]) -> list[Path]:
+    """Each path as a run directory, or, for a folder of runs (e.g. a bench output), its runs."""
+    found: list[Path] = []
+    for raw in paths:
+        path = Path(raw)
+        if not path.is_dir():
+            raise MissingDataError(f"run directory not found: {path}")
+        if (path / "manifest.json").exists():
+            found.append(path)
+            continue
+        children = sorted(p.parent for p in path.glob("*/manifest.json"))
+        if not children:
+            raise MissingDataError(f"not a run directory and holds none (no manifest.json): {path}")
+        found.extend(children)
+    return found
+
+
+@dataclass(frozen=True)
+class Run:
+    """One loaded run directory."""
+
+    path: Path
+    manifest: RunManifest
+    records: list[EpisodeRecord]
+
+
+def load_runs(paths: Iterable[str | Path]) -> list[Run]:
+    """Load every run under `paths`; a run without any episode is a user error."""
+    runs = []
+    for path in find_run_dirs(paths):
+        manifest, records = load_run(path)
+        if not records:
+            raise EvuError(f"no episodes in {path / 'episodes.jsonl'}")
+        runs.append(Run(path, manifest, records))
+    return runs
+
+
+def split_variant(variant: str) -> tuple[str, str]:
+    """'react+evu' -> ('react', 'evu'); 'react' -> ('react', '')."""
+    base, _, intervention = variant.partition("+")
+    return base, intervention
+
+
+@dataclass(frozen=True, order=True)
+class Column:
+    """One env x split column; generated-data runs form columns of their own."""
+
+    env: str
+    split: str
+    generated: bool = False
+
+    @property
+    def label(self) -> str:
+        """Column header, e.g. 'scienceworld unseen (generated)'."""
+        return f"{self.env} {self.split}" + (" (generated)" if self.generated else "")
+
+
+@dataclass(frozen=True)
+class Method:
+    """What a row stands for."""
+
+    variant: str
+    model: str
+    mode: str
+
+    def sort_key(self) -> tuple:
+        """Display order: model, mode, then the paper's base and intervention order."""
+        base, intervention = split_variant(self.variant)
+        b = BASES.index(base) if base in BASES else len(BASES)
+        i = INTERVENTIONS.index(intervention) if intervention in INTERVENTIONS else len(INTERVENTIONS)
+        return (self.model, self.mode, b, base, i, intervention)
+
+
+@dataclass
+class TableRow:
+    """A method row (cells hold summaries) or a gain row (cells hold point differences)."""
+
+    label: str
+    kind: str  # "method" or "gain"
+    method: Method
+    cells: dict[Column, SplitSummary] = field(default_factory=dict)
+    gains: dict[Column, float] = field(default_factory=dict)
+    pooled: SplitSummary | None = None  # all the row's episodes, for the cost table
+
+    def average(self) -> float | None:
+        """Mean over columns of the success rate in points (gain rows: mean of the gains)."""
+        values = (
+            list(self.gains.values())
+            if self.kind == "gain"
+            else [100 * s.success_rate for s in self.cells.values() if s.finished]
+        )
+        return sum(values) / len(values) if values else None
+
+
+@dataclass
+class Comparison:
+    """The whole comparison: columns, rows in display order, and footnotes."""
+
+    columns: list[Column]
+    rows: list[TableRow]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def has_average(self) -> bool:
+        """An 'avg' column is shown when there is more than one column."""
+        return len(self.columns) > 1
+
+
+def _row_label(method: Method, vary_model: bool, vary_mode: bool) -> str:
+    extras = [x for x, on in ((method.model, vary_model), (method.mode, vary_mode)) if on]
+    return method.variant + (f" [{', '.join(extras)}]" if extras else "")
+
+
+def build_comparison(runs: Sequence[Run]) -> Comparison:
+    """Group runs into method rows x env/split columns, merging runs that share a cell."""
+    grouped: dict[Method, dict[Column, dict[str, EpisodeRecord]]] = {}
+    for run in runs:
+        m = run.manifest
+        method = Method(m.variant, m.model, m.mode)
+        column = Column(m.env, m.split, m.generated_data)
+        cell = grouped.setdefault(method, {}).setdefault(column, {})
+        cell.update({r.episode_id: r for r in run.records})  # a later run's record wins
+
+    columns = sorted({c for cells in grouped.values() for c in cells})
+    methods = sorted(grouped, key=Method.sort_key)
+    vary_model = len({m.model for m in methods}) > 1
+    vary_mode = len({m.mode for m in methods}) > 1
+    by_method: dict[Method, TableRow] = {}
+    rows: list[TableRow] = []
+    for method in methods:
+        cells = grouped[method]
+        row = TableRow(
+            label=_row_label(method, vary_model, vary_mode),
+            kind="method",
+            method=method,
+            cells={c: summarize(list(recs.values())) for c, recs in cells.items()},
+            pooled=summarize([r for recs in cells.values() for r in recs.values()]),
+        )
+        by_method[method] = row
+        rows.append(row)
+
+    # Gain rows go right after their `+evu` row; they need the base run in the same model/mode.
+    out: list[TableRow] = []
+    for row in rows:
+        out.append(row)
+        base, intervention = split_variant(row.method.variant)
+        base_row = by_method.get(Method(base, row.method.model, row.method.mode))
+        if intervention != "evu" or base_row is None:
+            continue
+        gains = {
+            c: 100 * (s.success_rate - base_row.cells[c].success_rate)
+            for c, s in row.cells.items()
+            if c in base_row.cells and s.finished and base_row.cells[c].finished
+        }
+        out.append(TableRow(label=f"  gain +evu vs {base}", kind="gain", method=row.method, gains=gains))
+
+    notes = ["cells: success rate % (successes/finished episodes); success = task completed (score 100)"]
+    if any(c.generated for c in columns):
+        notes.append("(generated): offline generated games, not the benchmark's data")
+    if any(s.errors for r in rows for s in r.cells.values()):
+        notes.append("err: episodes that ended in an error, excluded from rates")
+    notes.append(COST_NOTE)
+    notes.append("legacy%: the reference code's outcome (episode ended done), NOT success; comparison only")
+    return Comparison(columns=columns, rows=out, notes=notes)
+
+
+def format_cell(row: TableRow, column: Column) -> str:
+    """The text of one cell of the success table."""
+    if row.kind == "gain":
+        return f"{row.gains[column]:+.1f}" if column in row.gains else ""
+    summary = row.cells.get(column)
+    if summary is None:
+        return ""
+    finished = summary.finished
+    text = f"{100 * summary.success_rate:.1f} ({summary.successes}/{finished})" if finished else "-"
+    return text + (f", {summary.errors} err" if summary.errors else "")
+
+
+def format_average(row: TableRow) -> str:
+    """The text of a row's average cell."""
+    avg = row.average()
+    if avg is None:
+        return ""
+    return f"{avg:+.1f}" if row.kind == "gain" else f"{avg:.1f}"
+
+
+#: Cost-table columns: header, formatter of a pooled summary (headers are short to fit a terminal).
+COST_COLUMNS: tuple[tuple[str, Callable[[SplitSummary], str]], ...] = (
+    ("n", lambda s: f"{s.finished}" + (f"+{s.errors}err" if s.errors else "")),
+    ("tok/task", lambda s: f"{s.tokens_per_task:,.0f}"),
+    ("prompt", lambda s: f"{s.prompt_tokens_per_task:,.0f}"),
+    ("compl", lambda s: f"{s.completion_tokens_per_task:,.0f}"),
+    ("calls", lambda s: f"{s.lm_calls_per_task:.1f}"),
+    ("cached", lambda s: f"{s.cached_calls}"),
+    ("lat s", lambda s: f"{s.lm_latency_per_task_s:.2f}"),
+    ("ground", lambda s: f"{s.grounding_rate:.3f}"),
+    ("turns", lambda s: f"{s.mean_steps:.1f}"),
+    ("score", lambda s: f"{s.mean_score:.1f}"),
+    ("legacy%", lambda s: f"{100 * s.legacy_rate:.1f}"),
+)
+COST_NOTE = (
+    "cost, per finished episode: tok/task = prompt + compl(etion) tokens (cached calls count their "
+    "original tokens; 'cached' = calls served from the cache), calls = LM calls, lat s = LM latency "
+    "(s), ground = valid actions / actions, turns = env steps, score = mean env score"
+)
+
+
+def success_header(table: Comparison) -> list[str]:
+    """Headers of the success table."""
+    return ["method"] + [c.label for c in table.columns] + (["avg"] if table.has_average else [])
+
+
+def success_rows(table: Comparison) -> list[list[str]]:
+    """Text rows of the success table, gain rows included."""
+    out = []
+    for row in table.rows:
+        cells = [format_cell(row, c) for c in table.columns]
+        out.append([row.label] + cells + ([format_average(row)] if table.has_average else []))
+    return out
+
+
+def cost_rows(table: Comparison) -> list[list[str]]:
+    """Text rows of the cost table (method rows only, pooled over their columns)."""
+    return [
+        [row.label] + [fmt(row.pooled) for _, fmt in COST_COLUMNS]
+        for row in table.rows
+        if row.kind == "method" and row.pooled is not None
+    ]
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"]
+    lines += ["| " + " | ".join(cell.strip().replace("|", "\\|") for cell in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def to_markdown(table: Comparison) -> str:
+    """Both tables as GitHub markdown, with the notes under them."""
+    parts = [
+        "**Success rate**",
+        _md_table(success_header(table), success_rows(table)),
+        "**Cost** (per finished episode, pooled over the columns; see the notes)",
+        _md_table(["method"] + [h for h, _ in COST_COLUMNS], cost_rows(table)),
+        "\n".join(f"- {note}" for note in table.notes),
+    ]
+    return "\n\n".join(parts) + "\n"
+
+
+CSV_FIELDS = (
+    "row", "kind", "variant", "model", "mode", "env", "split", "generated", "n", "errors", "successes",
+    "success_rate", "ci_low", "ci_high", "gain_points", "mean_score", "mean_steps", "grounding_rate",
+    "invalid_actions", "tokens_per_task", "prompt_tokens_per_task", "completion_tokens_per_task",
+    "lm_calls_per_task", "cached_calls", "lm_latency_per_task_s", "wall_time_per_task_s", "legacy_rate",
+)  # fmt: skip
+
+
+def _csv_record(row: TableRow, column: Column) -> dict[str, object] | None:
+    base = {
+        "row": row.label.strip(),
+        "kind": row.kind,
+        "variant": row.method.variant,
+        "model": row.method.model,
+        "mode": row.method.mode,
+        "env": column.env,
+        "split": column.split,
+        "generated": column.generated,
+    }
+    if row.kind == "gain":
+        return {**base, "gain_points": round(row.gains[column], 4)} if column in row.gains else None
+    s = row.cells.get(column)
+    if s is None:
+        return None
+    values = s.model_dump(exclude={"per_task_type", "success_ci"})
+    return {**base, **values, "ci_low": s.success_ci[0], "ci_high": s.success_ci[1]}
+
+
+def write_csv(table: Comparison, path: str | Path) -> Path:
+    """One line per (row, column) cell, tidy: every metric, the Wilson interval and the gains."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        for row in table.rows:
+            for column in table.columns:
+                record = _csv_record(row, column)
+                if record is not None:
+                    writer.writerow(record)
+    return path
+
+
+def print_tables(table: Comparison, console: Console | None = None) -> None:
+    """Render both tables and the notes to the terminal with rich."""
+    if console is None:
+        console = Console()
+        if not console.is_terminal:  # piped into a file or a pager: do not squeeze to 80 columns
+            console = Console(width=200)
+    success = Table(title="Success rate", title_justify="left")
+    for i, header in enumerate(success_header(table)):
+        success.add_column(header, justify="left" if i == 0 else "right", no_wrap=i == 0)
+    for row, cells in zip(table.rows, success_rows(table), strict=True):
+        success.add_row(*cells, style="italic green" if row.kind == "gain" else None)
+    cost = Table(title="Cost (per finished episode, pooled over the columns)", title_justify="left")
+    for i, header in enumerate(["method"] + [h for h, _ in COST_COLUMNS]):
+        cost.add_column(header, justify="left" if i == 0 else "right", no_wrap=i == 0)
+    for cells in cost_rows(table):
+        cost.add_row(*cells)
+    console.print(success)
+    console.print(cost)
+    for note in table.notes:
+        console.print(f"- {note}", style="dim", markup=False, highlight=False)

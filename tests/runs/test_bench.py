@@ -1,0 +1,99 @@
+"""Reproduction grids: the paper configs parse and expand; a tiny grid runs, resumes and reports."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from evu_programs.errors import EvuError
+from evu_programs.runs.bench import expand, load_config, run_bench
+
+PAPER = Path(__file__).resolve().parents[2] / "benchmarks" / "paper"
+
+
+@pytest.mark.parametrize(
+    ("name", "cells", "variants"),
+    [("table1.toml", 24, 6), ("fig6_ablation.toml", 36, 18), ("table2_multireflection.toml", 18, 9)],
+)
+def test_paper_configs_expand(name: str, cells: int, variants: int) -> None:
+    config = load_config(PAPER / name)
+    specs = expand(config)
+    assert len(specs) == cells and len(config.variants) == variants
+    assert len({s.dirname for s in specs}) == cells
+    assert all(s.options["mode"] == "fused" for s in specs)
+
+
+def test_table1_grid_is_the_paper_block() -> None:
+    specs = expand(load_config(PAPER / "table1.toml"))
+    assert {(s.env, s.split) for s in specs} == {
+        (e, s) for e in ("alfworld", "scienceworld") for s in ("seen", "unseen")
+    }
+    bases = {"nothinking", "react", "plan-and-act"}
+    assert {s.variant for s in specs} == bases | {f"{b}+evu" for b in bases}
+    sw = next(s for s in specs if s.env == "scienceworld")
+    assert sw.options["env_options"] == {"jvm_heap": "256m"}
+
+
+def test_overrides_split_files_and_env_filter(tmp_path: Path) -> None:
+    (tmp_path / "seen.json").write_text('[["find-plant", 1]]')
+    config_path = tmp_path / "grid.toml"
+    config_path.write_text(
+        'name = "g"\nenvs = ["scienceworld", "alfworld"]\nsplits = ["seen"]\nvariants = ["react"]\n'
+        '[run]\nworkers = 4\n[split_files.scienceworld]\nseen = "seen.json"\n'
+    )
+    specs = expand(load_config(config_path), ["scienceworld"], limit=3, workers=None)
+    assert [s.dirname for s in specs] == ["scienceworld-seen-react"]
+    split_file = str((tmp_path / "seen.json").resolve())
+    assert specs[0].options == {"workers": 4, "limit": 3, "split_file": split_file}
+
+
+GOOD = 'name="x"\nsplits=["unseen"]\nvariants=["react"]\n'
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (GOOD + 'envs=["scienceworld"]\n[run]\nworkerz=2\n', "workerz"),
+        (GOOD + 'envs="scienceworld"\n', "envs"),
+        (GOOD + 'envs=["scienceworld"]\ncolour="red"\n', "colour"),
+        ("name = [", "TOML"),
+    ],
+)
+def test_bad_configs_are_one_line_errors(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(EvuError, match=message):
+        load_config(path)
+    with pytest.raises(EvuError, match="not found"):
+        load_config(tmp_path / "missing.toml")
+
+
+def test_unknown_variant_fails_before_running(tmp_path: Path) -> None:
+    path = tmp_path / "g.toml"
+    path.write_text('name="x"\nenvs=["scienceworld"]\nsplits=["unseen"]\nvariants=["reakt"]\n')
+    with pytest.raises(EvuError, match="unknown variant"):
+        expand(load_config(path))
+
+
+def test_tiny_grid_runs_resumes_and_reports(tmp_path: Path) -> None:
+    pytest.importorskip("scienceworld")
+    from benchmarks.mock_server import reply_for
+    from evu_programs.lm.scripted import ScriptedLM
+
+    path = tmp_path / "g.toml"
+    path.write_text(
+        'name = "tiny"\nenvs = ["scienceworld"]\nsplits = ["unseen"]\nvariants = ["react", "react+evu"]\n'
+        "[run]\nlimit = 1\nmax_steps = 2\n"
+    )
+    lm = ScriptedLM(reply_for)
+    outcome = run_bench(load_config(path), tmp_path / "out", model=lm)
+    assert not outcome.failed and len(outcome.runs) == 2
+    assert {p.name for p in outcome.report} >= {"report.md", "report.csv"}
+    assert "gain +evu vs react" in (tmp_path / "out" / "report.md").read_text()
+    calls = len(lm.requests)
+    assert calls == 4  # 2 variants x 1 episode x 2 steps, fused
+    again = run_bench(load_config(path), tmp_path / "out", model=lm)  # resumes: nothing left to do
+    assert len(again.runs) == 2 and len(lm.requests) == calls
+    lines = (tmp_path / "out" / "scienceworld-unseen-react" / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 1

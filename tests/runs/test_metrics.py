@@ -1,0 +1,133 @@
+"""Split metrics: Wilson interval, grounding arithmetic, per-type breakdown, errored episodes."""
+
+from __future__ import annotations
+
+import pytest
+
+from evu_programs.envs.base import Task
+from evu_programs.runs.metrics import format_summary, summarize, wilson_interval
+from evu_programs.runs.records import EpisodeRecord
+
+
+def episode(i: int, *, task_type: str = "a", success: bool = False, steps: int = 10, invalid: int = 0,
+            error: str | None = None, **extra) -> EpisodeRecord:  # fmt: skip
+    task = Task(id=f"e/{task_type}/{i}", env="e", name=task_type, variation=i, task_type=task_type)
+    return EpisodeRecord(
+        episode_id=task.id, task=task, variant="react", mode="fused", success=success,
+        score=100.0 if success else 20.0, steps=steps, invalid_actions=invalid, error=error, **extra,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "lo", "hi"),
+    [
+        (5, 10, 0.236590, 0.763410),  # symmetric around 0.5
+        (0, 10, 0.0, 0.277540),  # upper bound z^2 / (n + z^2)
+        (10, 10, 0.722460, 1.0),
+        (81, 263, 0.255288, 0.366211),  # roots of the score equation, solved by hand
+        (1, 1, 0.206543, 1.0),
+    ],
+)
+def test_wilson_known_values(k: int, n: int, lo: float, hi: float) -> None:
+    got = wilson_interval(k, n)
+    assert got == pytest.approx((lo, hi), abs=1e-5)
+
+
+@pytest.mark.parametrize(("k", "n"), [(3, 7), (81, 263), (19, 20)])
+def test_wilson_bounds_solve_the_score_equation(k: int, n: int) -> None:
+    # Both bounds p satisfy (k/n - p)^2 = z^2 p (1 - p) / n, independently of the closed form.
+    z = 1.96
+    for p in wilson_interval(k, n, z):
+        assert (k / n - p) ** 2 == pytest.approx(z * z * p * (1 - p) / n, rel=1e-9)
+
+
+def test_wilson_edge_cases() -> None:
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    narrow, wide = wilson_interval(50, 100), wilson_interval(50, 100, z=2.576)
+    assert wide[0] < narrow[0] and wide[1] > narrow[1]
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_grounding_rate_is_pooled_over_actions_not_averaged_over_episodes() -> None:
+    records = [episode(0, steps=10, invalid=5), episode(1, steps=30, invalid=0)]
+    s = summarize(records)
+    # pooled: 35 valid of 40 actions; a mean of per-episode rates would give 0.75
+    assert s.grounding_rate == pytest.approx(35 / 40)
+    assert s.invalid_actions == 5
+    assert s.mean_steps == pytest.approx(20.0)
+
+
+def test_rates_tokens_and_legacy() -> None:
+    records = [
+        episode(0, success=True, prompt_tokens=1000, completion_tokens=100, lm_calls=10, cached_calls=4,
+                lm_latency_s=2.0, wall_time_s=3.0, legacy_done=True),
+        episode(1, success=False, prompt_tokens=3000, completion_tokens=300, lm_calls=30,
+                lm_latency_s=4.0, wall_time_s=5.0, legacy_done=True),
+        episode(2, success=False, prompt_tokens=2000, completion_tokens=200, lm_calls=20),
+    ]  # fmt: skip
+    s = summarize(records)
+    assert (s.n, s.errors, s.successes) == (3, 0, 1)
+    assert s.success_rate == pytest.approx(1 / 3)
+    assert s.success_ci == pytest.approx(wilson_interval(1, 3))
+    assert s.mean_score == pytest.approx(140 / 3)
+    assert s.prompt_tokens_per_task == pytest.approx(2000)
+    assert s.completion_tokens_per_task == pytest.approx(200)
+    assert s.tokens_per_task == pytest.approx(2200)
+    assert s.lm_calls_per_task == pytest.approx(20)
+    assert s.cached_calls == 4
+    assert s.lm_latency_per_task_s == pytest.approx(2.0)
+    assert s.wall_time_per_task_s == pytest.approx(8 / 3)
+    assert s.legacy_rate == pytest.approx(2 / 3)  # labelled legacy: 'done', not success
+
+
+def test_errored_episodes_are_counted_but_not_rated() -> None:
+    records = [
+        episode(0, success=True, prompt_tokens=100),
+        episode(1, success=False, prompt_tokens=300),
+        episode(2, error="RateLimitError: provider said no", prompt_tokens=99999, steps=3, invalid=3),
+    ]
+    s = summarize(records)
+    assert (s.n, s.errors, s.successes) == (3, 1, 1)
+    assert s.success_rate == pytest.approx(0.5)
+    assert s.success_ci == pytest.approx(wilson_interval(1, 2))
+    assert s.prompt_tokens_per_task == pytest.approx(200)
+    assert s.invalid_actions == 0 and s.grounding_rate == 1.0
+
+
+def test_all_errored_split_gives_zero_rates_not_a_crash() -> None:
+    s = summarize([episode(0, error="boom"), episode(1, error="boom")])
+    assert (s.n, s.errors, s.success_rate, s.tokens_per_task) == (2, 2, 0.0, 0.0)
+    assert summarize([]).n == 0
+
+
+def test_per_task_type_split() -> None:
+    records = [
+        episode(0, task_type="boil", success=True),
+        episode(1, task_type="boil", success=False),
+        episode(2, task_type="find", success=True),
+        episode(3, task_type="find", error="boom"),
+    ]
+    s = summarize(records)
+    assert set(s.per_task_type) == {"boil", "find"}
+    boil, find = s.per_task_type["boil"], s.per_task_type["find"]
+    assert (boil.n, boil.successes, boil.success_rate) == (2, 1, 0.5)
+    assert (find.n, find.errors, find.success_rate) == (2, 1, 1.0)
+    assert boil.per_task_type == {} and find.per_task_type == {}  # one level only
+    assert s.success_rate == pytest.approx(2 / 3)
+
+
+def test_task_type_falls_back_to_task_name() -> None:
+    task = Task(id="e/x/0", env="e", name="x")
+    record = EpisodeRecord(episode_id=task.id, task=task, variant="react", mode="fused")
+    assert set(summarize([record]).per_task_type) == {"x"}
+
+
+def test_format_summary_mentions_the_headline_figures() -> None:
+    s = summarize([episode(0, success=True, prompt_tokens=1200, completion_tokens=34), episode(1)])
+    text = format_summary(s)
+    assert len(text.splitlines()) == 2
+    assert "success 1/2 = 50.0%" in text
+    assert "tokens/task 617" in text
+    assert "mean score 60.0" in text
+    assert "legacy" in text
