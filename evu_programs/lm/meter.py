@@ -35,6 +35,11 @@ def _usage_key(instance: Any, messages: list[dict[str, Any]], kwargs: dict[str, 
     return {"evu_usage_of": hashlib.sha256(blob.encode()).hexdigest()}
 
 
+def _reasoning(usage: dict[str, Any]) -> int:
+    details = usage.get("completion_tokens_details") or {}
+    return int((details.get("reasoning_tokens") if isinstance(details, dict) else 0) or 0)
+
+
 def _completion_text(outputs: Any) -> str:
     if isinstance(outputs, list) and outputs:
         first = outputs[0]
@@ -72,7 +77,14 @@ class CallMeter(BaseCallback):
         usage = fresh[-1] if fresh else {}
         if key is not None and exception is None and dspy.cache is not None:
             if fresh:
-                dspy.cache.put(key, {k: usage.get(k) for k in ("prompt_tokens", "completion_tokens")})
+                dspy.cache.put(
+                    key,
+                    {
+                        "prompt_tokens": usage.get("prompt_tokens"),
+                        "completion_tokens": usage.get("completion_tokens"),
+                        "reasoning_tokens": _reasoning(usage),
+                    },
+                )
             else:
                 usage = dspy.cache.get(key) or {}
         self.calls.append(
@@ -82,6 +94,7 @@ class CallMeter(BaseCallback):
                 completion=_completion_text(outputs),
                 prompt_tokens=int(usage.get("prompt_tokens") or 0),
                 completion_tokens=int(usage.get("completion_tokens") or 0),
+                reasoning_tokens=int(usage.get("reasoning_tokens") or _reasoning(usage)),
                 cached=exception is None and not fresh,
                 latency_s=time.perf_counter() - started,
                 constraint=self._constraint,

@@ -36,6 +36,7 @@ def play_episode(program: EvuProgram, task: Task, lm: dspy.BaseLM, model: str) -
         invalid_actions=sum(not s.valid for s in steps),
         prompt_tokens=sum(c.prompt_tokens for c in calls),
         completion_tokens=sum(c.completion_tokens for c in calls),
+        reasoning_tokens=sum(c.reasoning_tokens for c in calls),
         cached_calls=sum(c.cached for c in calls),
         cached_prompt_tokens=sum(c.prompt_tokens for c in calls if c.cached),
         cached_completion_tokens=sum(c.completion_tokens for c in calls if c.cached),

@@ -21,6 +21,7 @@ class LMCall(BaseModel):
     completion: str = Field(default="", description="The raw completion text.")
     prompt_tokens: int = 0
     completion_tokens: int = 0
+    reasoning_tokens: int = Field(default=0, description="Hidden reasoning tokens a provider reports, if any.")
     cached: bool = Field(
         default=False, description="Served from DSPy's cache; tokens are the original call's."
     )
@@ -73,6 +74,7 @@ class EpisodeRecord(BaseModel):
     prompt_tokens: int = Field(default=0, description="All calls, cached ones included (as originally billed).")
     completion_tokens: int = 0
     cached_calls: int = 0
+    reasoning_tokens: int = 0
     cached_prompt_tokens: int = Field(default=0, description="The part of prompt_tokens served from the cache.")
     cached_completion_tokens: int = 0
     lm_calls: int = 0
