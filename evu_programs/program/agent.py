@@ -49,6 +49,8 @@ class EvuProgram(dspy.Module):
             raise UnknownNameError("mode", mode, MODES)
         if constrain not in CONSTRAINTS:
             raise UnknownNameError("constraint", constrain, CONSTRAINTS)
+        if constrain != "none" and adapter != "text":
+            raise EvuError(f"--constrain {constrain} needs the text adapter (the grammar is labelled text)")
         if max_steps is not None and max_steps < 1:
             raise EvuError("max_steps must be at least 1")
         self.variant, self.spec, self.mode = variant, spec, mode

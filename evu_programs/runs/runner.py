@@ -156,6 +156,10 @@ def run(
         env_options=env_options,
     )
     model_name, lm_kwargs = describe_lm(lm)
+    if constraint != "none":  # a backend that takes no grammar is bad input, caught before any episode
+        from evu_programs.prompting.grammar import constraint_kwargs
+
+        constraint_kwargs(model_name, 'root ::= "x"')
     manifest = RunManifest(
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         env=spec.name,

@@ -1,0 +1,1 @@
+"""LM configuration and the embedded local model server."""

@@ -1,0 +1,154 @@
+"""The embedded local model: an in-process llama.cpp server (xllamacpp) behind a `dspy.LM`.
+
+`local_lm()` starts one server per model per process on first use (thread-safe), on
+127.0.0.1 with a port the server picks itself, and returns a `dspy.LM` that talks to it
+through LiteLLM's OpenAI-compatible route. The server is reused by every later call and
+stopped at exit (or by `shutdown_local_servers()`).
+
+The LM's model string is `openai/<key>` with `<key>` from `LOCAL_MODELS` (e.g.
+`openai/gemma3-270m`): it names the weights, so DSPy cache entries differ per model, while the
+port (in `api_base`, which DSPy leaves out of cache keys) may change from run to run. The
+grammar builder uses the same convention to send llama.cpp's `grammar` request field.
+
+The server keeps llama.cpp's prompt cache on (a step's prompt shares its long prefix with the
+last one), serves usage counts (`prompt_tokens`, `completion_tokens`) with every response and
+logprobs when a call asks for them (`logprobs=True`, optionally `top_logprobs`).
+Threads: `EVU_LOCAL_THREADS` (default: all cores but one). Model: `EVU_LOCAL_MODEL` or the
+`name` argument (default `DEFAULT_LOCAL_MODEL`).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import threading
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from evu_programs.errors import MissingDependencyError, UnknownNameError
+from evu_programs.lm.local_models import DEFAULT_LOCAL_MODEL, LOCAL_MODELS, LocalModel
+
+if TYPE_CHECKING:
+    import dspy
+
+__all__ = ["local_lm", "local_server_url", "shutdown_local_servers", "is_local_model", "LOCAL_API_KEY"]
+
+LOCAL_API_KEY = "evu-local-no-key"  # a placeholder: the embedded server checks no key
+DEFAULT_MAX_TOKENS = 256
+
+
+@dataclass
+class _Running:
+    server: Any  # xllamacpp.Server
+    url: str  # http://127.0.0.1:<port>
+    pid: int
+
+
+_lock = threading.Lock()
+_servers: dict[str, _Running] = {}
+# Servers inherited through fork() belong to the parent: a child must never destroy them.
+_inherited: list[_Running] = []
+
+
+def is_local_model(model: str) -> bool:
+    """True when a LiteLLM model string names the embedded server (`openai/<LOCAL_MODELS key>`)."""
+    return model.startswith("openai/") and model.split("/", 1)[1] in LOCAL_MODELS
+
+
+def _import_xllamacpp() -> Any:
+    try:
+        import xllamacpp
+    except ImportError as exc:
+        raise MissingDependencyError(
+            f'the embedded local model needs xllamacpp; install it with: pip install -e ".[local]" ({exc})'
+        ) from exc
+    return xllamacpp
+
+
+def _resolve(name: str | None) -> LocalModel:
+    key = name or os.environ.get("EVU_LOCAL_MODEL") or DEFAULT_LOCAL_MODEL
+    if key not in LOCAL_MODELS:
+        raise UnknownNameError("local model", key, LOCAL_MODELS)
+    return LOCAL_MODELS[key]
+
+
+def _weights(model: LocalModel) -> str:
+    try:
+        return str(model.locate())
+    except (ImportError, FileNotFoundError) as exc:
+        raise MissingDependencyError(
+            f"the weights of local model {model.name!r} are not installed; install them with: {model.install}"
+        ) from exc
+
+
+def _threads() -> int:
+    """`EVU_LOCAL_THREADS`, else all cores but one (the env and Python need one).
+
+    Measured here on 2 busy cores: with 2 threads llama.cpp's threads wait on each other
+    whenever one is descheduled, and generation ran 7-10x slower than with 1 thread."""
+    raw = os.environ.get("EVU_LOCAL_THREADS", "")
+    if raw.strip().isdigit() and int(raw) > 0:
+        return int(raw)
+    return max(1, (os.cpu_count() or 2) - 1)
+
+
+def _start(model: LocalModel) -> _Running:
+    xlc = _import_xllamacpp()
+    params = xlc.CommonParams()
+    params.model.path = _weights(model)
+    params.model_alias = model.name
+    params.n_ctx = model.n_ctx
+    params.n_parallel = 1  # one slot: the whole context for one request, the prompt cache kept
+    params.cache_prompt = True
+    params.port = 0  # the server binds a free port and reports it in listening_address
+    params.hostnames = ["127.0.0.1"]
+    params.use_jinja = False  # serve with the llama.cpp built-in template named below
+    params.chat_template = model.chat_template
+    params.verbosity = int(os.environ.get("EVU_LOCAL_VERBOSITY", "0"))
+    params.cpuparams.n_threads = _threads()
+    params.cpuparams_batch.n_threads = _threads()
+    server = xlc.Server(params)  # returns once the model is loaded and the port is bound
+    return _Running(server=server, url=str(server.listening_address).rstrip("/"), pid=os.getpid())
+
+
+def local_server_url(name: str | None = None) -> str:
+    """Start (once per process) the server for local model `name` and return its base URL."""
+    model = _resolve(name)
+    with _lock:
+        running = _servers.get(model.name)
+        if running is None or running.pid != os.getpid():  # a forked child starts its own
+            if running is not None:
+                _inherited.append(running)
+            running = _servers[model.name] = _start(model)
+        return running.url
+
+
+def local_lm(name: str | None = None, **lm_kwargs: Any) -> dspy.LM:
+    """A `dspy.LM` for the embedded local model `name` (default `DEFAULT_LOCAL_MODEL`).
+
+    Starts the model's server on first use and reuses it afterwards. Defaults: temperature 0,
+    `max_tokens` 256, DSPy cache on; `lm_kwargs` override them or add LM arguments.
+    Raises `MissingDependencyError` (message: the install command) when xllamacpp or the
+    weights are missing, `UnknownNameError` for a name not in `LOCAL_MODELS`."""
+    model = _resolve(name)
+    url = local_server_url(model.name)
+    os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+    import dspy
+
+    kwargs: dict[str, Any] = {"temperature": 0.0, "max_tokens": DEFAULT_MAX_TOKENS, "cache": True}
+    kwargs.update(lm_kwargs)
+    return dspy.LM(f"openai/{model.name}", api_base=f"{url}/v1", api_key=LOCAL_API_KEY, **kwargs)
+
+
+def shutdown_local_servers() -> None:
+    """Stop every embedded server this process started; later `local_lm()` calls start anew."""
+    with _lock:
+        running = [r for r in _servers.values() if r.pid == os.getpid()]
+        _inherited.extend(r for r in _servers.values() if r.pid != os.getpid())
+        _servers.clear()
+    for r in running:
+        r.server = None  # dropping the last reference stops the server's loop and joins it
+    running.clear()
+
+
+atexit.register(shutdown_local_servers)

@@ -1,0 +1,342 @@
+"""GBNF grammars for constrained decoding, generated from a composition's output fields.
+
+A completion in the project's plain labelled format is one field per line, in field order,
+each written as `Label: content`, with the `action` field last. `build_gbnf` turns a list of
+`FieldFormat` into a GBNF grammar that admits exactly such completions:
+
+- `format` mode: every field is a bounded line (or a bounded block, for multiline fields),
+  the action a bounded free line;
+- `actions` mode: the action must also be one of the env's valid actions (a literal
+  alternation, factored as a prefix tree so a llama.cpp server keeps one grammar stack per
+  prefix even for thousands of actions) or, when no list is given, one of the env's action
+  templates with each placeholder (OBJ, RECEP, OBJ_1, LOC, ...) as a short lowercase phrase.
+
+Bounds matter: small models otherwise ramble until the token limit. A line's content is
+printable ASCII, starts with a non-space character and has at most `max_chars` characters;
+a block's continuation lines start with a list marker (digit, `-`, `*`); nothing may follow
+the action (the server then has to stop). Since every token writes at least one byte, the
+grammar's longest completion also bounds its tokens: `constraint_kwargs` sets `max_tokens`
+to it, so the limit never cuts the action off.
+
+`constraint_kwargs` maps a grammar to the LM keyword arguments that carry it to the backend
+behind a LiteLLM model string (llama.cpp servers, our embedded model, vLLM), and refuses
+providers that take no grammar with a one-line `EvuError`.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, get_args, get_origin
+
+from evu_programs.errors import EvuError
+from evu_programs.prompting.gbnf import gbnf_max_bytes
+from evu_programs.prompting.labels import field_label
+
+__all__ = [
+    "FieldFormat",
+    "DEFAULT_MAX_CHARS",
+    "MULTILINE_FIELDS",
+    "build_gbnf",
+    "fields_from_signature",
+    "max_completion_chars",
+    "gbnf_literal",
+    "constraint_kwargs",
+    "grammar_backend",
+]
+
+ACTION_FIELD = "action"
+
+# Per-field bounds (characters per line); a field not listed gets `_FALLBACK_MAX_CHARS`.
+DEFAULT_MAX_CHARS: dict[str, int] = {
+    "expectation": 160,
+    "verification": 160,
+    "belief_state": 240,
+    "restated_observation": 240,
+    "reflection": 200,
+    "current_state": 200,
+    "hypothetical_action": 80,
+    "predicted_state": 200,
+    "thought": 200,
+    "plan": 300,
+    "action": 80,
+}
+_FALLBACK_MAX_CHARS = 200
+# Fields written as a block rather than one line (list-typed fields are blocks too); the
+# project's plan is "a numbered sequence ... on one line", so none is listed by default.
+MULTILINE_FIELDS: frozenset[str] = frozenset()
+
+# A placeholder in an action template: an upper-case word such as OBJ, RECEP, OBJ_1, LOC.
+_PLACEHOLDER = re.compile(r"\b[A-Z][A-Z0-9]*(?:_[A-Z0-9]+)*\b")
+_PHRASE_WORDS = 6  # a placeholder is 1..6 lowercase words ...
+_WORD_CHARS = 24  # ... of at most 24 characters each
+
+
+@dataclass(frozen=True)
+class FieldFormat:
+    """How one output field may be written: `label: content`, bounded.
+
+    `max_chars` bounds each line's content. A `multiline` field is a block: its first line
+    follows the label, and up to `max_lines - 1` further lines follow, each starting with a
+    list marker (a digit, `-` or `*`) so a continuation line cannot pass for another label."""
+
+    name: str
+    label: str
+    max_chars: int = _FALLBACK_MAX_CHARS
+    multiline: bool = False
+    max_lines: int = 8
+
+    def __post_init__(self) -> None:
+        if self.max_chars < 1 or self.max_lines < 1:
+            raise ValueError(f"field {self.name!r}: max_chars and max_lines must be >= 1")
+        if "\n" in self.label or not self.label.strip():
+            raise ValueError(f"field {self.name!r}: label must be a non-empty single line")
+
+
+def gbnf_literal(text: str) -> str:
+    """`text` as a GBNF string literal, with quotes, backslashes and control characters escaped."""
+    out = []
+    for ch in text:
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\r":
+            out.append("\\r")
+        elif ch == "\t":
+            out.append("\\t")
+        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+            out.append(f"\\x{ord(ch):02X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
+
+
+# Field text is printable ASCII: every token then writes at least one character, so a
+# grammar's length bound is also a token bound (and no emoji or stray control characters).
+_FIRST = "[!-~]"
+_CHAR = "[ -~]"
+
+
+def _line_rule(n: int) -> tuple[str, str]:
+    return f"line-{n}", _FIRST if n == 1 else f"{_FIRST} {_CHAR}{{0,{n - 1}}}"
+
+
+def _block_rule(n: int, lines: int) -> tuple[str, str]:
+    if lines == 1:
+        return f"block-{n}-1", f"line-{n}"
+    rest = "" if n == 1 else f" {_CHAR}{{0,{n - 1}}}"
+    return f"block-{n}-{lines}", f'line-{n} ("\\n" [0-9*-]{rest}){{0,{lines - 1}}}'
+
+
+def _trie_expr(actions: Sequence[str]) -> str:
+    """A GBNF expression matching exactly the given strings, factored by shared prefixes."""
+    root: dict[str, Any] = {}
+    for action in actions:
+        node = root
+        for ch in action:
+            node = node.setdefault(ch, {})
+        node[""] = {}  # end marker
+
+    def emit(node: dict[str, Any]) -> str:
+        terminal = "" in node
+        alts = []
+        for ch in sorted(k for k in node if k):
+            # follow a chain of single-child, non-terminal nodes into one literal
+            label, child = ch, node[ch]
+            while len(child) == 1 and "" not in child:
+                ((nxt, child),) = child.items()
+                label += nxt
+            rest = emit(child)
+            alts.append(gbnf_literal(label) + (" " + rest if rest else ""))
+        if not alts:
+            return ""
+        body = alts[0] if len(alts) == 1 else "(" + " | ".join(alts) + ")"
+        if terminal:
+            return f"({body})?" if len(alts) == 1 else body + "?"
+        return body
+
+    return emit(root)
+
+
+def _template_expr(template: str) -> str:
+    parts, pos = [], 0
+    for m in _PLACEHOLDER.finditer(template):
+        if m.start() > pos:
+            parts.append(gbnf_literal(template[pos : m.start()]))
+        parts.append("phrase")
+        pos = m.end()
+    if pos < len(template):
+        parts.append(gbnf_literal(template[pos:]))
+    return " ".join(parts)
+
+
+def build_gbnf(
+    fields: Sequence[FieldFormat],
+    *,
+    mode: Literal["format", "actions"],
+    actions: Sequence[str] | None = None,
+    action_templates: Sequence[str] | None = None,
+) -> str:
+    """A GBNF grammar admitting the labelled completion for `fields`, in order.
+
+    The field named `action`, when present, must be last: in `format` mode it is a bounded
+    free line; in `actions` mode it is one of `actions` (exact strings) or, when `actions` is
+    None or empty, one of `action_templates` with placeholders as short lowercase phrases.
+    A field list without an action (a chained step such as Estimate) is format-only."""
+    if mode not in ("format", "actions"):
+        raise ValueError(f"unknown constraint mode {mode!r}; valid: format, actions")
+    if not fields:
+        raise ValueError("build_gbnf needs at least one field")
+    names = [f.name for f in fields]
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate field names in {names}")
+    if ACTION_FIELD in names[:-1]:
+        raise ValueError("the 'action' field must come last")
+
+    rules: dict[str, str] = {}
+    parts: list[str] = []
+    for i, f in enumerate(fields):
+        prefix = gbnf_literal(("\n" if i else "") + f.label + ": ")
+        if f.name == ACTION_FIELD:
+            parts.append(f"{prefix} action")
+            continue
+        if f.multiline:
+            name, body = _block_rule(f.max_chars, f.max_lines)
+        else:
+            name, body = _line_rule(f.max_chars)
+        rules[name] = body
+        if f.multiline and f.max_lines > 1:
+            rules.setdefault(*_line_rule(f.max_chars))
+        parts.append(f"{prefix} {name}")
+
+    if names[-1] == ACTION_FIELD:
+        action_field = fields[-1]
+        choices = [a for a in dict.fromkeys(actions or ()) if a]
+        templates = [t for t in dict.fromkeys(action_templates or ()) if t.strip()]
+        if mode == "format":
+            name, body = _line_rule(action_field.max_chars)
+            rules[name] = body
+            rules["action"] = name
+        elif choices:
+            rules["action"] = _trie_expr(choices)
+        elif templates:
+            rules["action"] = " | ".join(_template_expr(t) for t in templates)
+            if "phrase" in rules["action"]:
+                rules["phrase"] = f'word (" " word){{0,{_PHRASE_WORDS - 1}}}'
+                rules["word"] = f"[a-z0-9] [a-z0-9'-]{{0,{_WORD_CHARS - 1}}}"
+        else:
+            raise ValueError("mode 'actions' needs a non-empty `actions` list or `action_templates`")
+
+    header = f"# EVU completion grammar ({mode}): {', '.join(names)}"
+    lines = [header, "root ::= " + " ".join(parts)]
+    lines += [f"{name} ::= {body}" for name, body in rules.items()]
+    return "\n".join(lines) + "\n"
+
+
+def max_completion_chars(fields: Sequence[FieldFormat], actions: Sequence[str] | None = None) -> int:
+    """The longest completion the grammar for `fields` admits, in characters (labels included).
+
+    Useful to pick `max_tokens`: a completion cut by the token limit loses its last fields,
+    the action first. With `actions`, the action's bound is the longest listed action."""
+    total = 0
+    for i, f in enumerate(fields):
+        width = f.max_chars
+        if f.name == ACTION_FIELD and actions:
+            width = max(map(len, actions))
+        lines = f.max_lines if f.multiline else 1
+        total += (1 if i else 0) + len(f.label) + 2 + lines * width + (lines - 1)
+    return total
+
+
+def _is_multiline(name: str, annotation: Any) -> bool:
+    if name in MULTILINE_FIELDS:
+        return True
+    origin = get_origin(annotation)
+    if origin is None:
+        return annotation in (list, tuple)
+    if origin in (list, tuple):
+        return True
+    # Optional[list[str]] and the like
+    return any(_is_multiline("", arg) for arg in get_args(annotation) if arg is not type(None))
+
+
+def fields_from_signature(signature: Any, *, max_chars: Mapping[str, int] | None = None) -> list[FieldFormat]:
+    """The `FieldFormat`s of a `dspy.Signature` class's output fields, in order.
+
+    Labels come from `field_label`; bounds from `max_chars` (per field name), else
+    `DEFAULT_MAX_CHARS`; fields in `MULTILINE_FIELDS` and list-typed fields are blocks."""
+    limits = {**DEFAULT_MAX_CHARS, **(max_chars or {})}
+    out = []
+    for name, field in signature.output_fields.items():
+        base = re.sub(r"_\d+$", "", name)  # reflection_2 -> reflection
+        limit = limits.get(name, limits.get(base, _FALLBACK_MAX_CHARS))
+        annotation = getattr(field, "annotation", str)
+        out.append(
+            FieldFormat(name, field_label(name), max_chars=limit, multiline=_is_multiline(name, annotation))
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Backend mapping
+
+Backend = Literal["llama.cpp", "vllm", "vllm-legacy"]
+_LLAMACPP_PREFIXES = ("llamafile/", "docker_model_runner/")
+_END_TOKENS = 4  # room for the end-of-sequence token after a complete match
+_JSON_SCHEMA_HINT = (
+    "; use --constrain none, or JSON-schema structured outputs through DSPy's JSONAdapter "
+    "(dspy.JSONAdapter) for providers that offer them"
+)
+
+
+def grammar_backend(model: str) -> Backend | None:
+    """Which grammar-taking backend serves a LiteLLM model string, or None when none does.
+
+    Convention for the embedded server: its `dspy.LM` has model `openai/<key>` with `<key>` a
+    name in `evu_programs.lm.local_models.LOCAL_MODELS` (e.g. `openai/gemma3-270m`). Other
+    llama.cpp servers: the `llamafile/` and `docker_model_runner/` LiteLLM providers, or any
+    model string with `backend="llama.cpp"` passed to `constraint_kwargs`."""
+    from evu_programs.lm.local_models import LOCAL_MODELS  # no heavy imports there
+
+    if model.startswith("openai/") and model.split("/", 1)[1] in LOCAL_MODELS:
+        return "llama.cpp"
+    if model.startswith(_LLAMACPP_PREFIXES):
+        return "llama.cpp"
+    if model.startswith("hosted_vllm/"):
+        return "vllm"
+    return None
+
+
+def constraint_kwargs(
+    model: str, grammar: str, *, backend: Backend | None = None, fit_max_tokens: bool = True
+) -> dict[str, Any]:
+    """LM keyword arguments carrying `grammar` to the backend behind `model` (a LiteLLM string).
+
+    - llama.cpp servers (our embedded one included): `{"extra_body": {"grammar": ...}}`;
+    - vLLM >= 0.12 (`hosted_vllm/...`): `{"extra_body": {"structured_outputs": {"grammar": ...}}}`
+      (LiteLLM forwards `extra_body` unchanged); `backend="vllm-legacy"` sends the older
+      `guided_grammar` field that vLLM < 0.12 reads instead.
+
+    With `fit_max_tokens` (default) it also sets `max_tokens` to the grammar's longest
+    completion in bytes (every token writes at least one), so the token limit can never cut
+    a completion before its action. `backend` overrides the detection, e.g. for your own
+    llama-server reached as `openai/<model>` with an `api_base`. A provider that takes no
+    grammar raises `EvuError`."""
+    chosen = backend or grammar_backend(model)
+    if chosen == "llama.cpp":
+        kwargs: dict[str, Any] = {"extra_body": {"grammar": grammar}}
+    elif chosen == "vllm":
+        kwargs = {"extra_body": {"structured_outputs": {"grammar": grammar}}}
+    elif chosen == "vllm-legacy":
+        kwargs = {"extra_body": {"guided_grammar": grammar}}
+    elif chosen is not None:
+        raise EvuError(f"unknown grammar backend {chosen!r}; valid: llama.cpp, vllm, vllm-legacy")
+    else:
+        raise EvuError(f"model {model!r} cannot take a decoding grammar (GBNF){_JSON_SCHEMA_HINT}")
+    if fit_max_tokens:
+        bound = gbnf_max_bytes(grammar)
+        if bound is not None:
+            kwargs["max_tokens"] = bound + _END_TOKENS
+    return kwargs
