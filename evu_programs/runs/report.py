@@ -217,6 +217,17 @@ def build_comparison(runs: Sequence[Run]) -> Comparison:
         out.append(TableRow(label=f"  gain +evu vs {base}", kind="gain", method=row.method, gains=gains))
 
     notes = ["cells: success rate % (successes/finished episodes); success = task completed (score 100)"]
+    constraints = sorted({r.manifest.constrain for r in runs})
+    if len(constraints) == 1:
+        notes.append(f"decoding constraint: {constraints[0]} (all runs)")
+    else:
+        used = sorted(
+            {
+                f"{r.manifest.variant} {r.manifest.env}/{r.manifest.split}: {r.manifest.constrain}"
+                for r in runs
+            }
+        )
+        notes.append("decoding constraints: " + "; ".join(used))
     if any(c.generated for c in columns):
         notes.append("(generated): offline generated games, not the benchmark's data")
     if any(s.errors for r in rows for s in r.cells.values()):

@@ -113,6 +113,7 @@ def test_markdown_and_csv(grid: Path, tmp_path: Path) -> None:
     assert "| react+evu | 50.0 (5/10) | 40.0 (4/10) | 70.0 (7/10) | 60.0 (6/10) | 55.0 |" in md
     assert "| gain +evu vs react | +0.0 | +20.0 | +30.0 | +30.0 | +20.0 |" in md
     assert "legacy" in md and "NOT success" in md
+    assert "decoding constraint: none (all runs)" in md  # the fixture runs were unconstrained
 
     path = write_csv(table, tmp_path / "t.csv")
     rows = list(csv.DictReader(path.open()))
