@@ -89,3 +89,17 @@ def test_invalid_action_and_unparseable_reply(sw_spec, gold_task):
     assert first.action == "fly to the moon" and not first.valid
     assert "No known action" in first.observation
     assert second.action == "" and not second.valid and second.parse_error
+
+
+def test_catalogue_is_remembered_on_disk(tmp_path, monkeypatch):
+    """A second process lists tasks and the action grammar without starting a metadata JVM."""
+    from evu_programs.envs.scienceworld.spec import ScienceWorldSpec
+
+    monkeypatch.setenv("EVU_CATALOGUE_DIR", str(tmp_path))
+    first = ScienceWorldSpec()
+    unseen, grammar = first.tasks("unseen"), first.action_templates()
+    first.catalogue.close()
+    assert list(tmp_path.glob("scienceworld-*-catalogue.json"))
+    second = ScienceWorldSpec()
+    monkeypatch.setattr(second.catalogue, "_get", lambda: pytest.fail("started an engine"))
+    assert second.tasks("unseen") == unseen and second.action_templates() == grammar

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import atexit
 import json
+import os
 import threading
 from pathlib import Path
 from typing import Any
@@ -37,14 +38,47 @@ def normalise_task_name(name: str) -> str:
     return infer_task(name.strip())
 
 
+def _catalogue_file() -> Path:
+    from importlib.metadata import version
+
+    root = Path(os.environ.get("EVU_CATALOGUE_DIR", Path.home() / ".cache" / "evu_programs"))
+    return root / f"scienceworld-{version('scienceworld')}-catalogue.json"
+
+
 class _Catalogue:
-    """One metadata engine per process: task names, variation lists, action templates."""
+    """Variation lists and action templates, read from one metadata engine and remembered on
+    disk per scienceworld version, so later processes start no JVM just to list tasks."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._engine = None
         self._variations: dict[tuple[str, str], list[int]] = {}
         self._templates: list[str] | None = None
+        self._file: Path | None = None
+
+    def _read_disk(self) -> None:
+        if self._file is not None:
+            return
+        try:
+            self._file = _catalogue_file()
+            saved = json.loads(self._file.read_text())
+            self._templates = saved.get("templates")
+            self._variations = {tuple(k.split("|")): v for k, v in saved.get("variations", {}).items()}
+        except (OSError, ValueError, ImportError):
+            pass
+
+    def _write_disk(self) -> None:
+        if self._file is None:
+            return
+        variations = {"|".join(k): v for k, v in self._variations.items()}
+        data = {"templates": self._templates, "variations": variations}
+        try:
+            self._file.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self._file.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(data))
+            os.replace(tmp, self._file)
+        except OSError:
+            pass  # a read-only home only costs a JVM start next time
 
     def _get(self):
         if self._engine is None:
@@ -58,6 +92,7 @@ class _Catalogue:
 
     def variations(self, task: str, split: str) -> list[int]:
         with self._lock:
+            self._read_disk()
             key = (task, split)
             if key not in self._variations:
                 engine = self._get()
@@ -68,14 +103,17 @@ class _Catalogue:
                     "test": engine.get_variations_test,
                 }[split]
                 self._variations[key] = sorted(int(v) for v in getter())
+                self._write_disk()
             return self._variations[key]
 
     def templates(self) -> list[str]:
         with self._lock:
+            self._read_disk()
             if self._templates is None:
                 engine = self._get()
                 engine.load("power-component", 0, "easy")  # the fullest grammar: electrical + teleport
                 self._templates = list(engine.get_possible_actions())
+                self._write_disk()
             return self._templates
 
     def close(self) -> None:
