@@ -21,7 +21,7 @@ class LMCall(BaseModel):
     completion: str = Field(default="", description="The raw completion text.")
     prompt_tokens: int = 0
     completion_tokens: int = 0
-    reasoning_tokens: int = Field(default=0, description="Hidden reasoning tokens a provider reports, if any.")
+    reasoning_tokens: int = Field(default=0, description="Hidden reasoning tokens a provider reported.")
     cached: bool = Field(
         default=False, description="Served from DSPy's cache; tokens are the original call's."
     )
@@ -71,11 +71,11 @@ class EpisodeRecord(BaseModel):
         "step limit, whatever the score. Reported for comparison with published numbers only.",
     )
     invalid_actions: int = 0
-    prompt_tokens: int = Field(default=0, description="All calls, cached ones included (as originally billed).")
+    prompt_tokens: int = Field(default=0, description="All calls, cached ones at their original count.")
     completion_tokens: int = 0
     cached_calls: int = 0
     reasoning_tokens: int = 0
-    cached_prompt_tokens: int = Field(default=0, description="The part of prompt_tokens served from the cache.")
+    cached_prompt_tokens: int = Field(default=0, description="The part of prompt_tokens from cached calls.")
     cached_completion_tokens: int = 0
     lm_calls: int = 0
     lm_latency_s: float = 0.0

@@ -36,7 +36,7 @@ def test_variants_and_envs():
         (["--mode", "parallel"], "unknown mode 'parallel'"),
         (["--split-file", "/nonexistent/split.json"], "split file not found"),
         (["--model", "nonsense-model-xyz", "--limit", "1"], "unknown model 'nonsense-model-xyz'"),
-        (["--model", "openai/gpt-4o-mini", "--constrain", "actions", "--limit", "1"], "cannot take a decoding grammar"),
+        (["--model", "openai/gpt-4o-mini", "--constrain", "actions"], "cannot take a decoding"),
         (["--constrain", "actions", "--adapter", "chat", "--limit", "1"], "needs the text adapter"),
         (["--constrain", "sometimes"], "unknown constraint 'sometimes'"),
     ],

@@ -110,7 +110,10 @@ def test_no_lm_configured_is_a_clear_error(sw_spec, gold_task):
 @pytest.mark.parametrize(
     "adapter, reply",
     [
-        ("chat", "[[ ## thought ## ]]\nlook first\n\n[[ ## action ## ]]\nlook around\n\n[[ ## completed ## ]]"),
+        (
+            "chat",
+            "[[ ## thought ## ]]\nlook first\n\n[[ ## action ## ]]\nlook around\n\n[[ ## completed ## ]]",
+        ),  # noqa: E501
         ("json", '{"thought": "look first", "action": "look around"}'),
     ],
 )

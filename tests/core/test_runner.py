@@ -158,8 +158,11 @@ def test_resume_after_sigkill(two_tasks, tmp_path):
 
     out, cache = tmp_path / "run", tmp_path / "cache"
     with MockServer(latency=0.4) as server:
-        child = subprocess.Popen([sys.executable, "-c", _KILLABLE_RUN, server.api_base, str(out), str(cache)],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        child = subprocess.Popen(
+            [sys.executable, "-c", _KILLABLE_RUN, server.api_base, str(out), str(cache)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         episodes = out / "episodes.jsonl"
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and child.poll() is None:
@@ -173,10 +176,13 @@ def test_resume_after_sigkill(two_tasks, tmp_path):
         assert 1 <= len(kept) < 3
         spec = ScienceWorldSpec()
         tasks = [t for t in spec.tasks("unseen") if t.name == "find-animal"][:3]
-        lm = dspy.LM("openai/mock-evu", api_base=server.api_base, api_key="mock", temperature=0.0, max_tokens=100)
+        lm = dspy.LM(
+            "openai/mock-evu", api_base=server.api_base, api_key="mock", temperature=0.0, max_tokens=100
+        )
         before = server.requests()
-        result = evu.run("nothinking", env=spec, tasks=tasks, out=out, model=lm, max_steps=3, cache_dir=cache,
-                         resume=True)
+        result = evu.run(
+            "nothinking", env=spec, tasks=tasks, out=out, model=lm, max_steps=3, cache_dir=cache, resume=True
+        )
         replayed = server.requests() - before
     ids = [json.loads(line)["episode_id"] for line in episodes.read_text().splitlines()]
     assert sorted(ids) == sorted(t.id for t in tasks)  # each exactly once
