@@ -28,7 +28,9 @@ from _common import print_table, sw_available
 from benchmarks.mock_server import MockServer
 
 LIGHT_EPISODES = 24
-SW_EPISODES, SW_MAX_STEPS = 6, 10
+# ScienceWorld episodes run to each task's own step limit (10-40, as in the paper): a cap of
+# 10 steps made one JVM start (~1 s, which no cache can remove) dominate the re-run.
+SW_EPISODES, SW_MAX_STEPS = 6, None
 
 
 def child(args: argparse.Namespace) -> None:
