@@ -77,6 +77,14 @@ def main() -> None:
 
         return timed
 
+    contexts: list[dict[str, str]] = []  # the real inputs of every step, for the bare Predict below
+    decide = program._decide_step
+
+    def recording(t, context, valid, meter):
+        contexts.append(dict(context))
+        return decide(t, context, valid, meter)
+
+    program._decide_step = recording
     total, steps, calls = 0.0, 0, 0
     for task in tasks:
         lm = ScriptedLM(instant(golds[task.id]))
@@ -87,14 +95,14 @@ def main() -> None:
         steps += pred.steps
         calls += len(lm.requests)
 
-    # one bare Predict call on the same signature, inputs and LM (the DSPy floor under a step)
+    # bare Predict calls on the same signature, the same step inputs and LM (DSPy's floor under a step)
     signature = program.decide.signature if args.mode == "fused" else program.act.signature
-    inputs = {name: "x" for name in signature.input_fields}
     bare = dspy.Predict(signature)
-    lm = ScriptedLM(gold_responder(["look around"] * 200))
+    lm = ScriptedLM(gold_responder(["look around"] * len(contexts)))
     times = []
     with dspy.context(lm=lm, adapter=TextAdapter()):
-        for _ in range(50):
+        for context in contexts:
+            inputs = {k: context.get(k, "an earlier step's output") for k in signature.input_fields}
             started = time.perf_counter()
             bare(**inputs)
             times.append(time.perf_counter() - started)
@@ -109,7 +117,7 @@ def main() -> None:
     print(f"framework per step (env and LM excluded): {framework_ms:.2f} ms")
     print(
         f"  of which DSPy Predict calls:           {predict_ms * calls / steps:.2f} ms "
-        f"({calls / steps:.1f} calls x {predict_ms:.2f} ms, one bare Predict call)"
+        f"({calls / steps:.1f} calls x {predict_ms:.2f} ms, median bare Predict call)"
     )
     print(f"  our own code per step:                 {framework_ms - predict_ms * calls / steps:.2f} ms")
     print(f"env per step (reset + step):             {env_ms:.2f} ms")

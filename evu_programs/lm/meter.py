@@ -67,7 +67,8 @@ class CallMeter(BaseCallback):
 
     def on_lm_start(self, call_id: str, instance: Any, inputs: dict[str, Any]) -> None:
         messages = inputs.get("messages") or [{"role": "user", "content": inputs.get("prompt") or ""}]
-        key = _usage_key(instance, list(messages), dict(inputs.get("kwargs") or {}))
+        cached_lm = getattr(instance, "cache", False)  # usage is filed only where replays can happen
+        key = _usage_key(instance, list(messages), dict(inputs.get("kwargs") or {})) if cached_lm else None
         self._open[call_id] = (time.perf_counter(), _usage_count(self._tracker), list(messages), key)
 
     def on_lm_end(self, call_id: str, outputs: Any | None, exception: Exception | None = None) -> None:

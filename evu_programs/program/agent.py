@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import atexit
+import weakref
 from typing import Any, Literal
 
 import dspy
@@ -78,7 +78,7 @@ class EvuProgram(dspy.Module):
                     raise EvuError(f"step name {step.name!r} clashes with a program attribute")
                 setattr(self, step.name, dspy.Predict(signature))
         self._envs = EnvPool(lambda: spec.make_env(**(env_options or {})))
-        atexit.register(self._envs.close)
+        weakref.finalize(self, self._envs.close)  # at garbage collection or at exit
 
     # -- one decision -------------------------------------------------------------------------
     def _calls_at(self, t: int) -> list[tuple[str, dspy.Predict]]:
