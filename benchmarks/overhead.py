@@ -12,38 +12,19 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+sys.path.insert(0, str(Path(__file__).resolve().parent / "perf"))
 
 import dspy  # noqa: E402
+from _common import EnvTimer, TimedSpec  # noqa: E402 (the env timing the perf benchmarks share)
 
 import evu_programs as evu  # noqa: E402
-from evu_programs.envs.scienceworld.spec import ScienceWorldSpec  # noqa: E402
 from evu_programs.lm.scripted import ScriptedLM, gold_responder  # noqa: E402
 from evu_programs.prompting.adapter import TextAdapter  # noqa: E402
-
-
-class _Timed:
-    """Proxy that adds the time spent inside the env's methods to a shared counter."""
-
-    def __init__(self, env, clock: dict[str, float]):
-        self._env, self._clock = env, clock
-
-    def __getattr__(self, name):
-        attr = getattr(self._env, name)
-        if name not in ("reset", "step", "valid_actions") or not callable(attr):
-            return attr
-
-        def timed(*args, **kwargs):
-            started = time.perf_counter()
-            try:
-                return attr(*args, **kwargs)
-            finally:
-                self._clock["env"] += time.perf_counter() - started
-                self._clock["env_steps"] += name == "step"
-
-        return timed
 
 
 def main() -> None:
@@ -53,16 +34,12 @@ def main() -> None:
     parser.add_argument("--mode", default="fused")
     args = parser.parse_args()
 
-    clock = {"env": 0.0, "env_steps": 0, "lm": 0.0}
-    engine = evu.make_env("scienceworld")
-
-    class TimedSpec(ScienceWorldSpec):
-        def make_env(self, **options):
-            return _Timed(engine, clock)
-
-    spec = TimedSpec()
+    timer, lm_seconds = EnvTimer(), [0.0]
+    spec = TimedSpec(evu.get_spec("scienceworld"), timer)
     tasks = [t for t in spec.tasks("unseen") if t.name in ("find-plant", "find-animal")][: args.episodes]
-    golds = {t.id: engine.expert_actions(t) for t in tasks}
+    expert = evu.make_env("scienceworld")  # gold paths from an engine of its own, outside the timing
+    golds = {t.id: expert.expert_actions(t) for t in tasks}
+    expert.close()
     program = evu.build(args.variant, env=spec, mode=args.mode)
 
     def instant(actions):
@@ -73,7 +50,7 @@ def main() -> None:
             try:
                 return respond(messages)
             finally:
-                clock["lm"] += time.perf_counter() - started
+                lm_seconds[0] += time.perf_counter() - started
 
         return timed
 
@@ -108,8 +85,8 @@ def main() -> None:
             times.append(time.perf_counter() - started)
     predict_ms = statistics.median(times) * 1000
 
-    framework_ms = (total - clock["env"] - clock["lm"]) / steps * 1000
-    env_ms = clock["env"] / steps * 1000
+    framework_ms = (total - timer.total - lm_seconds[0]) / steps * 1000  # engine start included in env
+    env_ms = (timer.seconds["reset"] + timer.seconds["step"]) / steps * 1000
     print(
         f"variant {args.variant} ({args.mode}), {len(tasks)} ScienceWorld episodes, "
         f"{steps} steps, {calls} LM calls"
@@ -123,7 +100,6 @@ def main() -> None:
     print(f"env per step (reset + step):             {env_ms:.2f} ms")
     print(f"ratio framework / env:                   {framework_ms / env_ms:.2f}x")
     program.close()
-    engine.close()
 
 
 if __name__ == "__main__":

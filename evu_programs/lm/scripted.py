@@ -14,6 +14,7 @@ from typing import Any
 import dspy
 
 from evu_programs.prompting.adapter import FORMAT_HEADER
+from evu_programs.prompting.labels import field_label
 
 __all__ = ["ScriptedLM", "gold_responder", "requested_fields"]
 
@@ -44,7 +45,7 @@ def gold_responder(actions: Sequence[str], filler: Callable[[str], str] | None =
                     value = queue.pop(0) if queue else "look around"
             else:
                 value = filler(name)
-            lines.append(f"{' '.join(w.capitalize() for w in name.split('_'))}: {value}")
+            lines.append(f"{field_label(name)}: {value}")
         return "\n".join(lines)
 
     return respond

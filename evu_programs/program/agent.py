@@ -92,19 +92,13 @@ class EvuProgram(dspy.Module):
             return {}
         from evu_programs.prompting import grammar  # constrained decoding (its own module)
 
-        lm = dspy.settings.lm
         fields = grammar.fields_from_signature(predictor.signature)
-        actions = valid if self.constrain == "actions" else None
-        templates = (
-            [a.template for a in self.spec.action_templates()] if self.constrain == "actions" else None
-        )
-        mode = (
-            "actions"
-            if "action" in predictor.signature.output_fields and self.constrain == "actions"
-            else "format"
-        )
-        gbnf = grammar.build_gbnf(fields, mode=mode, actions=actions, action_templates=templates)
-        return grammar.constraint_kwargs(getattr(lm, "model", ""), gbnf)
+        if self.constrain == "actions" and "action" in predictor.signature.output_fields:
+            templates = [a.template for a in self.spec.action_templates()]
+            gbnf = grammar.build_gbnf(fields, mode="actions", actions=valid, action_templates=templates)
+        else:  # `format`, and steps that write no action
+            gbnf = grammar.build_gbnf(fields, mode="format")
+        return grammar.constraint_kwargs(getattr(dspy.settings.lm, "model", ""), gbnf)
 
     def _decide_step(self, t: int, context: dict[str, str], valid: list[str] | None, meter: CallMeter):
         """Run the steps active at env step t; returns (fields, parse_error)."""

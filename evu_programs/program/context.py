@@ -9,6 +9,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from evu_programs.prompting.labels import field_label
+
 __all__ = ["Turn", "ContextPolicy", "NO_ACTION_YET", "NO_BELIEF_YET"]
 
 NO_ACTION_YET = "none"
@@ -51,7 +53,7 @@ class ContextPolicy:
         for i, turn in enumerate(window):
             lines = [f"Step {turn.t + 1}"]
             lines += [
-                f"{name.replace('_', ' ').capitalize()}: {turn.fields[name]}"
+                f"{field_label(name)}: {turn.fields[name]}"
                 for name in self.reasoning_fields
                 if turn.fields.get(name)
             ]
