@@ -23,8 +23,8 @@ import dspy  # noqa: E402
 from _common import EnvTimer, TimedSpec  # noqa: E402 (the env timing the perf benchmarks share)
 
 import evu_programs as evu  # noqa: E402
-from evu_programs.lm.scripted import ScriptedLM, gold_responder  # noqa: E402
 from evu_programs.prompting.adapter import TextAdapter  # noqa: E402
+from evu_programs.testing.scripted import ScriptedLM, gold_responder  # noqa: E402
 
 
 def main() -> None:

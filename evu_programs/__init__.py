@@ -26,7 +26,7 @@ from evu_programs.program.variants import (  # noqa: E402
     register_variant,
     variants,
 )
-from evu_programs.runs.records import EpisodeRecord, LMCall, RunManifest, StepRecord  # noqa: E402
+from evu_programs.records import EpisodeRecord, LMCall, RunManifest, StepRecord  # noqa: E402
 
 __all__ = [
     "ActionTemplate",

@@ -1,26 +1,22 @@
-"""Shared fixtures: the `shared/` data folder, one reusable ScienceWorld engine, gold paths."""
+"""Shared fixtures: the paper's data files shipped in the package, one reusable ScienceWorld
+engine, gold paths. Nothing here reads outside the repository."""
 
 from __future__ import annotations
 
+import json
 import os
-import sys
-from pathlib import Path
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 import pytest  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
-if str(ROOT) not in sys.path:  # benchmarks/ helpers (mock server, light env) are imported by tests
-    sys.path.insert(0, str(ROOT))
-
 
 @pytest.fixture(scope="session")
-def shared_dir() -> Path:
-    data = SHARED / "data" / "scienceworld"
-    assert data.is_dir(), f"the shared data folder is missing: {data}"
-    return SHARED
+def paper_data():
+    """Reads one of the paper's ScienceWorld data files shipped inside the package."""
+    from evu_programs.envs.scienceworld.spec import paper_list
+
+    return lambda name: json.loads(paper_list(name).read_text())
 
 
 class _KeepOpen:

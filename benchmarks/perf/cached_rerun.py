@@ -25,7 +25,7 @@ from pathlib import Path
 import _common  # noqa: F401 - sets paths and the LiteLLM env
 from _common import print_table, sw_available
 
-from benchmarks.mock_server import MockServer
+from evu_programs.testing.mock_server import MockServer
 
 LIGHT_EPISODES = 24
 # ScienceWorld episodes run to each task's own step limit (10-40, as in the paper): a cap of
@@ -38,7 +38,7 @@ def child(args: argparse.Namespace) -> None:
     from _common import EnvTimer, TimedSpec, mock_lm, stopwatch
 
     import evu_programs as evu
-    from benchmarks.lightenv import LIGHT_SPEC, make_tasks
+    from evu_programs.testing.lightenv import LIGHT_SPEC, make_tasks
 
     lm = mock_lm(args.api_base, cache=True, engine=args.engine)
     timer = EnvTimer()

@@ -19,8 +19,8 @@ import litellm
 from _common import print_table, slope, sw_available
 
 import evu_programs as evu
-from benchmarks.lightenv import LIGHT_SPEC, make_tasks
-from evu_programs.lm.scripted import ScriptedLM, gold_responder
+from evu_programs.testing.lightenv import LIGHT_SPEC, make_tasks
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
 VARIANTS = ("react", "react+evu")
 

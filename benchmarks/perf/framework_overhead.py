@@ -21,9 +21,9 @@ import dspy
 from _common import EnvTimer, TimedSpec, print_table, stopwatch
 
 import evu_programs as evu
-from benchmarks.lightenv import LIGHT_SPEC, make_tasks
-from benchmarks.mock_server import reply_for
-from evu_programs.lm.scripted import ScriptedLM
+from evu_programs.testing.lightenv import LIGHT_SPEC, make_tasks
+from evu_programs.testing.mock_server import reply_for
+from evu_programs.testing.scripted import ScriptedLM
 
 CASES = (("react", "fused"), ("react+evu", "fused"), ("react+evu", "chained"), ("plan-and-act+evu", "fused"))
 

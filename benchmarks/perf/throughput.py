@@ -17,8 +17,8 @@ import _common  # noqa: F401 - sets paths and the LiteLLM env before dspy is imp
 from _common import EnvTimer, TimedSpec, mock_lm, print_table, stopwatch, sw_available
 
 import evu_programs as evu
-from benchmarks.lightenv import LIGHT_SPEC, make_tasks
-from benchmarks.mock_server import MockServer
+from evu_programs.testing.lightenv import LIGHT_SPEC, make_tasks
+from evu_programs.testing.mock_server import MockServer
 
 #: Episodes per worker, the same at every worker count, so the end-of-run tail (workers idle
 #: while the last episodes finish) weighs the same in each row.

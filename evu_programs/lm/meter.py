@@ -19,7 +19,7 @@ import dspy
 from dspy.utils.callback import BaseCallback
 from dspy.utils.usage_tracker import UsageTracker
 
-from evu_programs.runs.records import LMCall
+from evu_programs.records import LMCall
 
 __all__ = ["CallMeter"]
 

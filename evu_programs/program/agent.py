@@ -17,7 +17,7 @@ from evu_programs.program.envpool import EnvPool
 from evu_programs.program.variants import Variant
 from evu_programs.prompting.adapter import make_adapter
 from evu_programs.prompting.templates import render
-from evu_programs.runs.records import StepRecord
+from evu_programs.records import StepRecord
 
 __all__ = ["EvuProgram", "MODES", "CONSTRAINTS", "NO_ACTION_OBSERVATION"]
 

@@ -8,7 +8,7 @@ import dspy
 
 from evu_programs.envs.base import Task
 from evu_programs.program.agent import EvuProgram
-from evu_programs.runs.records import EpisodeRecord
+from evu_programs.records import EpisodeRecord
 from evu_programs.runs.secrets import redact
 
 __all__ = ["play_episode"]

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 from pydantic import BaseModel, Field
 
-from evu_programs.runs.records import EpisodeRecord
+from evu_programs.records import EpisodeRecord
 
 __all__ = ["wilson_interval", "SplitSummary", "summarize", "format_summary"]
 

@@ -18,8 +18,8 @@ from rich.console import Console
 from rich.table import Table
 
 from evu_programs.errors import EvuError, MissingDataError
+from evu_programs.records import EpisodeRecord, RunManifest
 from evu_programs.runs.metrics import SplitSummary, summarize
-from evu_programs.runs.records import EpisodeRecord, RunManifest
 from evu_programs.runs.store import EPISODES, load_manifest, read_episodes
 
 __all__ = [

@@ -21,8 +21,8 @@ from evu_programs.lm.configure import configure_cache, describe_lm, is_local, ma
 from evu_programs.program.agent import CONSTRAINTS, MODES
 from evu_programs.program.build import build
 from evu_programs.program.variants import Variant, get_variant
+from evu_programs.records import EpisodeRecord, RunManifest
 from evu_programs.runs.episode import play_episode
-from evu_programs.runs.records import EpisodeRecord, RunManifest
 from evu_programs.runs.store import RunStore
 
 __all__ = ["run", "RunResult"]

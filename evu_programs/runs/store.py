@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from evu_programs.runs.records import EpisodeRecord, RunManifest
+from evu_programs.records import EpisodeRecord, RunManifest
 
 __all__ = ["RunStore", "read_episodes"]
 

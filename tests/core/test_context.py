@@ -6,8 +6,8 @@ import dspy
 import pytest
 
 import evu_programs as evu
-from evu_programs.lm.scripted import ScriptedLM, gold_responder
 from evu_programs.program.context import ContextPolicy, Turn
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
 
 def _user_text(call) -> str:

@@ -8,7 +8,7 @@ import dspy
 import pytest
 
 import evu_programs as evu
-from evu_programs.lm.scripted import ScriptedLM, gold_responder
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
 
 def test_named_predictors_fused_and_chained(sw_spec):

@@ -8,8 +8,8 @@ import dspy
 import pytest
 
 import evu_programs as evu
-from benchmarks.mock_server import MockServer
-from evu_programs.lm.scripted import ScriptedLM, gold_responder
+from evu_programs.testing.mock_server import MockServer
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
 SECRET = "sk-evutest0123456789abcdefSECRET"
 

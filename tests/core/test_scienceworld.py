@@ -10,23 +10,23 @@ import pytest
 import evu_programs as evu
 from evu_programs.envs.scienceworld import normalise_task_name
 from evu_programs.envs.scienceworld.subtasks import KEPT_SUBTASKS, STEP_LIMITS
-from evu_programs.lm.scripted import ScriptedLM, gold_responder
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
 
 def _pairs(tasks):
     return sorted((t.name, t.variation) for t in tasks)
 
 
-def test_unseen_equals_the_paper_list(shared_dir):
-    listed = json.loads((shared_dir / "data/scienceworld/test_indices_filtered.json").read_text())
+def test_unseen_equals_the_paper_list(paper_data):
+    listed = paper_data("test_indices_filtered.json")
     assert len(listed) == 161
     assert _pairs(evu.tasks("scienceworld", split="unseen")) == sorted(
         (normalise_task_name(n), v) for n, v in listed
     )
 
 
-def test_step_limits_equal_the_paper_figures(shared_dir):
-    limits = json.loads((shared_dir / "data/scienceworld/max_steps.json").read_text())
+def test_step_limits_equal_the_paper_figures(paper_data):
+    limits = paper_data("max_steps.json")
     paper = {normalise_task_name(name): steps for name, steps in limits.items()}
     assert set(KEPT_SUBTASKS) <= set(paper)
     assert {name: paper[name] for name in KEPT_SUBTASKS} == STEP_LIMITS
@@ -41,15 +41,25 @@ def test_seen_and_train_are_dev_and_train_variations_of_the_18():
     assert _pairs(seen) == _pairs(evu.tasks("scienceworld", split="seen"))  # deterministic
 
 
-def test_split_file_with_eto_names(shared_dir):
-    path = shared_dir / "data/scienceworld/dev_indices_filtered.json"
+def test_split_file_with_eto_names(paper_data, tmp_path):
+    path = tmp_path / "dev.json"
+    path.write_text(json.dumps(paper_data("dev_indices_filtered.json")))
     tasks = evu.tasks("scienceworld", split="seen", split_file=path)
     assert len(tasks) == 151
     assert all(t.name in STEP_LIMITS for t in tasks)
 
 
+def test_paper_seen_is_the_papers_151_dev_pairs(paper_data):
+    tasks = evu.tasks("scienceworld", split="paper-seen")
+    assert len(tasks) == 151
+    assert _pairs(tasks) == sorted(
+        (normalise_task_name(n), v) for n, v in paper_data("dev_indices_filtered.json")
+    )
+    assert {t.split for t in tasks} == {"paper-seen"}
+
+
 def test_unknown_split_and_missing_file(tmp_path):
-    with pytest.raises(evu.UnknownNameError, match="valid: seen, train, unseen"):
+    with pytest.raises(evu.UnknownNameError, match="valid: paper-seen, seen, train, unseen"):
         evu.tasks("scienceworld", split="dev")
     with pytest.raises(evu.MissingDataError):
         evu.tasks("scienceworld", split="seen", split_file=tmp_path / "nope.json")

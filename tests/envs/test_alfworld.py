@@ -328,8 +328,8 @@ def _filler(name: str) -> str:
 @pytest.mark.parametrize("variant", [b + bi for b in BASES for bi in ("", "+evu")])
 def test_every_base_policy_solves_a_game_fused(variant: str, alfworld_tasks) -> None:
     import evu_programs as evu
-    from evu_programs.lm.scripted import ScriptedLM, gold_responder
     from evu_programs.runs.episode import play_episode
+    from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
     task = next(t for t in alfworld_tasks if t.task_type == "pick_heat_then_place_in_recep")
     plan = _walkthrough(task)
@@ -352,8 +352,8 @@ def test_every_base_policy_solves_a_game_fused(variant: str, alfworld_tasks) -> 
 
 def test_agent_counts_an_invalid_action_and_goes_on(alfworld_tasks) -> None:
     import evu_programs as evu
-    from evu_programs.lm.scripted import ScriptedLM, gold_responder
     from evu_programs.runs.episode import play_episode
+    from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
     task = alfworld_tasks[0]
     plan = _walkthrough(task)

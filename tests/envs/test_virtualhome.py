@@ -19,7 +19,7 @@ from evu_programs.envs.virtualhome.env import VirtualHomeEnv, scene
 from evu_programs.envs.virtualhome.goals import GoalChecker
 from evu_programs.envs.virtualhome.graph import Snapshot
 from evu_programs.errors import MissingDependencyError
-from evu_programs.lm.scripted import ScriptedLM, gold_responder
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
 pytestmark = [
     pytest.mark.virtualhome,

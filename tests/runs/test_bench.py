@@ -78,8 +78,8 @@ def test_unknown_variant_fails_before_running(tmp_path: Path) -> None:
 
 def test_tiny_grid_runs_resumes_and_reports(tmp_path: Path) -> None:
     pytest.importorskip("scienceworld")
-    from benchmarks.mock_server import reply_for
-    from evu_programs.lm.scripted import ScriptedLM
+    from evu_programs.testing.mock_server import reply_for
+    from evu_programs.testing.scripted import ScriptedLM
 
     path = tmp_path / "g.toml"
     path.write_text(

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from evu_programs.envs.base import Task
+from evu_programs.records import EpisodeRecord
 from evu_programs.runs.metrics import format_summary, summarize, wilson_interval
-from evu_programs.runs.records import EpisodeRecord
 
 
 def episode(i: int, *, task_type: str = "a", success: bool = False, steps: int = 10, invalid: int = 0,

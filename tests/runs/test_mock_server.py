@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import os
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 import dspy  # noqa: E402
 import pytest  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repo root, for `benchmarks`
-from benchmarks.mock_server import FORMAT_HEADER, MockServer, reply_for  # noqa: E402
+from evu_programs.testing.mock_server import FORMAT_HEADER, MockServer, reply_for  # noqa: E402
 
 # Raw message lists are what a provider receives; DSPy 3.4 deprecates passing them to lm(...).
 pytestmark = pytest.mark.filterwarnings("ignore:Passing OpenAI-style:DeprecationWarning")

@@ -6,6 +6,7 @@ import atexit
 import json
 import os
 import threading
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,11 @@ def normalise_task_name(name: str) -> str:
     from scienceworld.utils import infer_task
 
     return infer_task(name.strip())
+
+
+def paper_list(name: str):
+    """A data file of the paper's setting shipped in this package (`data/SOURCE.md` names its source)."""
+    return resources.files("evu_programs.envs.scienceworld").joinpath("data", name)
 
 
 def _catalogue_file() -> Path:
@@ -130,7 +136,7 @@ class ScienceWorldSpec(EnvSpec):
 
     name = "scienceworld"
     description = "ScienceWorld 1.2 (real engine, 18 subtasks of the paper, 'easy' simplification)"
-    splits = ("train", "seen", "unseen")
+    splits = ("train", "seen", "paper-seen", "unseen")
     lists_valid_actions = False
 
     def __init__(self) -> None:
@@ -159,6 +165,9 @@ class ScienceWorldSpec(EnvSpec):
     def tasks(self, split: str, split_file: Path | None = None) -> list[Task]:
         if split_file is not None:
             return self._from_file(split_file, split)
+        if split == "paper-seen":  # the paper's 151 dev pairs, shipped as data (see data/SOURCE.md)
+            with resources.as_file(paper_list("dev_indices_filtered.json")) as path:
+                return self._from_file(path, split)
         rule = {
             "unseen": ("test", UNSEEN_PER_SUBTASK),
             "seen": ("dev", SEEN_PER_SUBTASK),

@@ -1,0 +1,5 @@
+"""Test doubles shipped with the package, for our tests, our benchmarks and users' own tests.
+
+- `scripted`: `ScriptedLM`, a deterministic DSPy LM (e.g. replaying a gold path);
+- `lightenv`: `LIGHT_SPEC`, a tiny deterministic in-process text env;
+- `mock_server`: `MockServer`, a local OpenAI-compatible server answering in our text format."""
