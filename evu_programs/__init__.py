@@ -14,6 +14,7 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 from evu_programs.envs.base import ActionTemplate, EnvSpec, EpisodeStart, StepResult, Task, TextEnv  # noqa: E402
 from evu_programs.envs.registry import env_names, get_spec, make_env, tasks  # noqa: E402
 from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError, UnknownNameError  # noqa: E402
+from evu_programs.export.export import export  # noqa: E402  (binds `export` to the function)
 from evu_programs.program.agent import EvuProgram  # noqa: E402
 from evu_programs.program.build import build  # noqa: E402
 from evu_programs.program.steps import Step  # noqa: E402
@@ -46,10 +47,12 @@ __all__ = [
     "TextEnv",
     "UnknownNameError",
     "Variant",
+    "annotate",
     "base_steps",
     "build",
     "custom_variant",
     "env_names",
+    "export",
     "get_spec",
     "get_variant",
     "intervention_steps",
@@ -67,4 +70,8 @@ def __getattr__(name: str):
         from evu_programs.runs.runner import run
 
         return run
+    if name == "annotate":  # expert annotation plays through the runner; load it on first use
+        from evu_programs.export.annotate import annotate
+
+        return annotate
     raise AttributeError(name)

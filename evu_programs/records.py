@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, PrivateAttr
 
 from evu_programs.envs.base import Task
 
@@ -27,6 +27,35 @@ class LMCall(BaseModel):
     )
     latency_s: float = 0.0
     constraint: str = Field(default="none", description="Decoding constraint: none, format or actions.")
+    model: str = Field(default="", description="The model the call went to.")
+    lm_kwargs: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Request settings (temperature, max_tokens, ...) without credentials; a grammar "
+        "appears in place as its hash.",
+    )
+    grammar: str | None = Field(
+        default=None, description="sha256 of the decoding grammar sent; its text is in grammars.jsonl."
+    )
+    demo_messages: list[int] = Field(
+        default_factory=list, description="Indices in `messages` of few-shot demo turns."
+    )
+    origin: str = Field(
+        default="lm",
+        description="lm: a call the program made; annotation: the LM asked for the other fields given "
+        "the expert's action; expert: the prompt the program would send, answered with the annotated "
+        "fields and the expert's action (never sent).",
+    )
+    _grammar_text: str | None = PrivateAttr(default=None)
+
+    @property
+    def grammar_text(self) -> str | None:
+        """The grammar itself while the call is in memory (the run store writes it once per run)."""
+        return self._grammar_text
+
+    def with_grammar_text(self, text: str | None) -> LMCall:
+        """Attach the grammar text (not serialised with the call); returns self."""
+        self._grammar_text = text
+        return self
 
 
 class StepRecord(BaseModel):

@@ -13,7 +13,7 @@ import dspy
 
 from evu_programs.errors import EvuError
 
-__all__ = ["make_lm", "configure_cache", "default_cache_dir", "describe_lm", "is_local"]
+__all__ = ["make_lm", "configure_cache", "default_cache_dir", "describe_lm", "is_local", "public_kwargs"]
 
 _configured: Path | None = None
 _SECRET_KWARGS = {"api_key", "api_base", "base_url", "azure_ad_token", "aws_secret_access_key", "headers"}
@@ -73,9 +73,18 @@ def make_lm(
     return dspy.LM(model, temperature=temperature, max_tokens=max_tokens or 1024, **extra, **kwargs)
 
 
+def public_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """LM request settings with every credential and endpoint removed (safe to write to disk)."""
+    return {
+        k: v
+        for k, v in kwargs.items()
+        if k not in _SECRET_KWARGS and not k.startswith("api_") and v is not None
+    }
+
+
 def describe_lm(lm: dspy.BaseLM) -> tuple[str, dict[str, Any]]:
     """The model name and its request settings with every credential and endpoint removed."""
-    kwargs = {k: v for k, v in getattr(lm, "kwargs", {}).items() if k not in _SECRET_KWARGS and v is not None}
+    kwargs = public_kwargs(getattr(lm, "kwargs", {}))
     engine = getattr(lm, "engine", None)
     if isinstance(engine, str):
         kwargs["engine"] = engine

@@ -1,7 +1,9 @@
 """The run directory: `manifest.json` + `episodes.jsonl` (one finished episode per line).
 
 Lines are appended and fsync'ed as episodes finish, so a crash or SIGKILL loses at most
-the episode in flight; a torn last line is ignored on read and dropped on resume."""
+the episode in flight; a torn last line is ignored on read and dropped on resume.
+`grammars.jsonl` holds each decoding grammar the run sent, once (calls name it by hash); a
+grammar line is written before the episode that uses it."""
 
 from __future__ import annotations
 
@@ -14,9 +16,24 @@ from pydantic import ValidationError
 
 from evu_programs.records import EpisodeRecord, RunManifest
 
-__all__ = ["RunStore", "read_episodes"]
+__all__ = ["RunStore", "read_episodes", "read_grammars"]
 
-MANIFEST, EPISODES = "manifest.json", "episodes.jsonl"
+MANIFEST, EPISODES, GRAMMARS = "manifest.json", "episodes.jsonl", "grammars.jsonl"
+
+
+def read_grammars(out: Path) -> dict[str, str]:
+    """The grammars of a run directory, by sha256 (empty when the run sent none)."""
+    path = Path(out) / GRAMMARS
+    found: dict[str, str] = {}
+    if not path.exists():
+        return found
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            entry = json.loads(line)
+            found[entry["sha256"]] = entry["grammar"]
+        except (ValueError, KeyError, TypeError):
+            continue  # a line torn by a kill
+    return found
 
 
 def read_episodes(path: Path) -> list[EpisodeRecord]:
@@ -42,6 +59,7 @@ class RunStore:
         self.out = Path(out)
         self.episodes_path = self.out / EPISODES
         self._lock = threading.Lock()
+        self._grammars: set[str] | None = None  # hashes already on disk, read on first append
 
     def write_manifest(self, manifest: RunManifest) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -65,10 +83,26 @@ class RunStore:
 
     def append(self, record: EpisodeRecord) -> None:
         line = record.model_dump_json() + "\n"
-        with self._lock, self.episodes_path.open("a", encoding="utf-8") as fh:
-            fh.write(line)
-            fh.flush()
-            os.fsync(fh.fileno())
+        with self._lock:
+            self._append_grammars(record)
+            with self.episodes_path.open("a", encoding="utf-8") as fh:
+                fh.write(line)
+                fh.flush()
+                os.fsync(fh.fileno())
+
+    def _append_grammars(self, record: EpisodeRecord) -> None:
+        if self._grammars is None:
+            self._grammars = set(read_grammars(self.out))
+        lines = []
+        for call in (c for step in record.trajectory for c in step.calls):
+            if call.grammar and call.grammar_text and call.grammar not in self._grammars:
+                self._grammars.add(call.grammar)
+                lines.append(json.dumps({"sha256": call.grammar, "grammar": call.grammar_text}) + "\n")
+        if lines:
+            with (self.out / GRAMMARS).open("a", encoding="utf-8") as fh:
+                fh.writelines(lines)
+                fh.flush()
+                os.fsync(fh.fileno())
 
 
 def load_manifest(out: Path) -> RunManifest | None:

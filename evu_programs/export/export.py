@@ -1,0 +1,72 @@
+"""`export()`: run directories -> one SFT data file in a chosen format, with its dataset card."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from pydantic import BaseModel
+
+from evu_programs.export.card import CARD_NAME, render_card
+from evu_programs.export.formats import get_format, write_rows
+from evu_programs.export.samples import Selection, select_samples
+
+__all__ = ["export", "ExportResult"]
+
+
+class ExportResult(BaseModel):
+    """What `export()` wrote and what it kept."""
+
+    path: Path
+    card: Path
+    format: str
+    selection: Selection
+
+    @property
+    def samples(self) -> int:
+        return len(self.selection.samples)
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        return self.selection.dropped
+
+
+def _data_path(out: Path, suffix: str) -> Path:
+    """`out` itself, or `out/sft<suffix>` when `out` is a folder (exists as one or has no suffix)."""
+    return out / f"sft{suffix}" if out.is_dir() or not out.suffix else out
+
+
+def export(
+    runs: str | Path | Sequence[str | Path],
+    format: str = "messages",
+    *,
+    out: str | Path,
+    only_success: bool = False,
+    min_score: float | None = None,
+    with_demos: bool = False,
+    dedupe: bool = True,
+) -> ExportResult:
+    """Export the LM calls of `runs` as SFT data in `format` (messages, prompt-completion,
+    sharegpt or verl) to `out`, and write the dataset card `README.md` beside it.
+
+    One sample per LM call (per env step in fused mode, per composition step in chained mode):
+    the prompt is byte-identical to what was sent, the target is the raw completion. Filters:
+    `only_success` and `min_score` keep calls of good episodes only; `with_demos` keeps few-shot
+    demo turns in the prompt; `dedupe` exports a cached replay (or any repeat) once."""
+    fmt = get_format(format)
+    paths = [runs] if isinstance(runs, str | Path) else list(runs)
+    selection = select_samples(
+        paths, only_success=only_success, min_score=min_score, with_demos=with_demos, dedupe=dedupe
+    )
+    data = _data_path(Path(out), fmt.suffixes[0])
+    write_rows(fmt, selection.samples, data)
+    filters = {
+        "only successful episodes": "yes" if only_success else "no",
+        "minimum score": "none" if min_score is None else f"{min_score:g}",
+        "demos": "kept" if with_demos else "left out",
+        "dedupe": "on" if dedupe else "off",
+    }
+    extra = ["dataset_info.json"] if fmt.name == "sharegpt" else []
+    card = data.parent / CARD_NAME
+    card.write_text(render_card(selection, fmt, data, filters, extra), encoding="utf-8")
+    return ExportResult(path=data, card=card, format=fmt.name, selection=selection)

@@ -1,0 +1,120 @@
+"""`AnnotatingProgram`: a program that plays the expert's actions and asks the LM only for the
+variant's other fields, conditioned on the chosen action.
+
+It is an `EvuProgram` with one piece swapped: the decision. Every predictor of the program gets
+an annotation twin built from the same signature, whose `action` output becomes a
+`chosen_action` input (a strict Estimate in chained mode does not see it, as it does not see the
+new observation). Each env step then records, beside the annotation call, the prompt the program
+itself would send at that step, answered with the annotated fields and the expert's action in
+the program's own output format (`LMCall.origin == "expert"`): that pair is the SFT sample."""
+
+from __future__ import annotations
+
+import threading
+
+import dspy
+from dspy.utils.exceptions import AdapterParseError
+
+from evu_programs.envs.base import Task
+from evu_programs.errors import EvuError
+from evu_programs.lm.meter import CallMeter, call_settings, demo_indices, grammar_hash
+from evu_programs.program.agent import EvuProgram
+from evu_programs.prompting.labels import field_label
+from evu_programs.prompting.templates import render
+from evu_programs.records import LMCall
+
+__all__ = ["AnnotatingProgram", "annotation_signature", "CHOSEN_ACTION"]
+
+CHOSEN_ACTION = "chosen_action"
+_CHOSEN_DESC = "The action taken this turn (already decided)."
+
+
+def annotation_signature(signature: type[dspy.Signature], sees_action: bool = True):
+    """`signature` without its `action` output and, if `sees_action`, with a `chosen_action`
+    input; None when the signature writes nothing but the action (nothing to ask)."""
+    if not [n for n in signature.output_fields if n != "action"]:
+        return None
+    annotated = signature.delete("action") if "action" in signature.output_fields else signature
+    if sees_action:
+        annotated = annotated.append(CHOSEN_ACTION, dspy.InputField(desc=_CHOSEN_DESC), str)
+    note = render("common/annotate.jinja", action_label=field_label(CHOSEN_ACTION))
+    return annotated.with_instructions(f"{signature.instructions}\n\n{note}")
+
+
+class AnnotatingProgram(EvuProgram):
+    """Plays each task's expert path (`TextEnv.expert_actions`) to its end, whatever the task's
+    step limit; the LM writes only the variant's other fields. Takes `EvuProgram`'s arguments."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._path = threading.local()  # the expert path of the episode this thread plays
+        config = getattr(self, "config", None)
+        strict = getattr(config, "strict_estimate", kwargs.get("strict_estimate", True))
+        hidden = {s.name for s in self.variant.steps if "observation" in s.hidden_inputs}
+        for name, predictor in list(self.named_predictors()):
+            sees = not (self.mode == "chained" and strict and name in hidden)
+            signature = annotation_signature(predictor.signature, sees_action=sees)
+            if signature is not None:
+                setattr(self, f"annotate_{name}", dspy.Predict(signature))
+
+    @property
+    def _kind(self) -> str:
+        constraint = getattr(self, "constraint", None)
+        return constraint.kind if constraint is not None else self.constrain
+
+    def forward(self, task: Task) -> dspy.Prediction:
+        if dspy.settings.lm is None:
+            raise EvuError("no LM configured: call dspy.configure(lm=...) or pass --model")
+        with self._envs.lease() as env, dspy.context(adapter=self.adapter):
+            path = list(env.expert_actions(task))
+            if not path:
+                raise EvuError(f"{task.id}: the env gives no expert path")
+            self._path.actions = path
+            return self._play(env, task.model_copy(update={"max_steps": len(path)}))
+
+    def _decide_step(self, t: int, context: dict[str, str], valid: list[str] | None, meter: CallMeter):
+        action = self._path.actions[t]
+        produced: dict[str, str] = {}
+        missing: list[str] = []
+        for name, predictor in self._calls_at(t):
+            signature = predictor.signature
+            inputs = {k: v for k, v in {**context, **produced}.items() if k in signature.input_fields}
+            values = self._annotate(name, {**context, **produced, CHOSEN_ACTION: action}, valid, meter)
+            if "action" in signature.output_fields:
+                values["action"] = action
+            values = {k: values.get(k, "") for k in signature.output_fields}
+            meter.add(self._expert_call(name, predictor, inputs, values, valid))
+            produced.update(values)
+            missing += [k for k, v in values.items() if not v]
+        return produced, (f"missing: {', '.join(missing)}" if missing else None)
+
+    def _annotate(self, name: str, available: dict[str, str], valid, meter: CallMeter) -> dict[str, str]:
+        annotator = getattr(self, f"annotate_{name}", None)
+        if annotator is None:
+            return {}
+        signature = annotator.signature
+        inputs = {k: v for k, v in available.items() if k in signature.input_fields}
+        with meter.scope(name, self._kind, origin="annotation"):
+            try:
+                out = annotator(**inputs, config=self._lm_kwargs(annotator, valid))
+                return {k: str(out.get(k) or "").strip() for k in signature.output_fields}
+            except AdapterParseError:
+                return {k: "" for k in signature.output_fields}
+
+    def _expert_call(self, name: str, predictor: dspy.Predict, inputs, values, valid) -> LMCall:
+        """The call the program would make at this step, answered with `values`."""
+        signature, lm = predictor.signature, dspy.settings.lm
+        messages = self.adapter.format(signature, predictor.demos, inputs)
+        completion = self.adapter.format_assistant_message_content(signature, values)
+        settings, grammar = call_settings(lm, self._lm_kwargs(predictor, valid))
+        return LMCall(
+            step=name,
+            messages=[{"role": m.get("role", ""), "content": m.get("content", "")} for m in messages],
+            completion=completion,
+            constraint=self._kind,
+            model=str(getattr(lm, "model", "")),
+            lm_kwargs=settings,
+            grammar=grammar_hash(grammar) if grammar else None,
+            demo_messages=demo_indices(messages, len(self.adapter.format_demos(signature, predictor.demos))),
+            origin="expert",
+        ).with_grammar_text(grammar)
