@@ -30,6 +30,7 @@ for module, attr, name, kind in [
     ("evu_programs.cli.bench", "bench", "bench", "command"),
     ("evu_programs.cli.alfworld", "app", "alfworld", "group"),
     ("evu_programs.cli.export", "export_command", "export", "command"),
+    ("evu_programs.cli.annotate", "annotate_command", "annotate", "command"),
 ]:
     try:
         target = getattr(importlib.import_module(module), attr)

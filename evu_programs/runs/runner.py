@@ -110,6 +110,7 @@ def run(
     env_options: dict[str, Any] | None = None,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    program: Any = None,
 ) -> RunResult:
     """Run `variant` on `split` of `env`, writing `out/manifest.json` and `out/episodes.jsonl`.
 
@@ -145,16 +146,17 @@ def run(
 
     configure_cache(cache_dir)
     lm, constraint = _resolve_lm(model, constrain, engine)
-    program = build(
-        variant,
-        env=spec,
-        mode=mode,
-        history=history,
-        max_steps=max_steps,
-        adapter=adapter,
-        constrain=constraint,
-        env_options=env_options,
-    )
+    if program is None:  # (interim: main's run() takes a built program too)
+        program = build(
+            variant,
+            env=spec,
+            mode=mode,
+            history=history,
+            max_steps=max_steps,
+            adapter=adapter,
+            constrain=constraint,
+            env_options=env_options,
+        )
     model_name, lm_kwargs = describe_lm(lm)
     if constraint != "none":  # a backend that takes no grammar is bad input, caught before any episode
         from evu_programs.prompting.grammar import constraint_kwargs

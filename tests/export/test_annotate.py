@@ -1,0 +1,165 @@
+"""Expert annotation: the expert's actions, the LM's other fields, the program's own prompts."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import evu_programs as evu
+from evu_programs.program.annotate import AnnotatingProgram
+from evu_programs.prompting.parsing import parse_labelled
+from evu_programs.runs.episode import play_episode
+from evu_programs.testing.lightenv import LIGHT_SPEC
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
+
+from_prompt = gold_responder  # with no actions queued it answers every requested field with filler
+
+
+@pytest.mark.parametrize("mode", ["fused", "chained"])
+@pytest.mark.parametrize("variant", evu.variants())
+def test_expert_samples_are_what_the_program_would_send(variant, mode):
+    """Annotating an expert path gives, step by step, the very prompt and completion a normal
+    run of the same variant sends and receives when its LM writes the same fields and actions."""
+    task = next(t for t in LIGHT_SPEC.tasks("seen") if t.name == "stash")
+    expert = LIGHT_SPEC.make_env().expert_actions(task)
+    chosen = evu.get_variant(variant)
+    normal = evu.build(chosen, env=LIGHT_SPEC, mode=mode)
+    played = play_episode(normal, task, ScriptedLM(gold_responder(expert)), "scripted/gold")
+    annotator = AnnotatingProgram(chosen, LIGHT_SPEC, mode=mode)
+    lm = ScriptedLM(from_prompt([]))
+    annotated = play_episode(annotator, task, lm, "scripted/gold")
+    normal.close(), annotator.close()
+    assert played.success and annotated.success and annotated.steps == len(expert)
+    assert [s.action for s in annotated.trajectory] == expert
+    sent = [c for s in played.trajectory for c in s.calls]
+    samples = [c for s in annotated.trajectory for c in s.calls if c.origin == "expert"]
+    assert len(samples) == len(sent)
+    for a, b in zip(sent, samples, strict=True):
+        assert (b.step, b.messages, b.completion) == (a.step, a.messages, a.completion)
+    asked = [c for s in annotated.trajectory for c in s.calls if c.origin == "annotation"]
+    assert len(asked) == len(lm.requests)  # the LM saw only annotation prompts
+    others = [f for f in chosen.fields if f != "action"]
+    assert bool(asked) == bool(others)
+    for step in annotated.trajectory:
+        assert step.parse_error is None and all(step.fields.values())
+
+
+def test_a_strict_estimate_does_not_see_the_chosen_action():
+    task = LIGHT_SPEC.tasks("seen")[0]
+    program = AnnotatingProgram(evu.get_variant("react+evu"), LIGHT_SPEC, mode="chained")
+    lm = ScriptedLM(from_prompt([]))
+    record = play_episode(program, task, lm, "scripted/gold")
+    program.close()
+    first = [c for c in record.trajectory[1].calls if c.origin == "annotation"]
+    assert [c.step for c in first] == ["estimate", "verify", "update", "think"]
+    assert "Chosen Action:" not in first[0].messages[-1]["content"]
+    chosen = f"Chosen Action: {record.trajectory[1].action}"
+    assert all(chosen in c.messages[-1]["content"] for c in first[1:])
+    assert "Observation:" not in first[0].messages[-1]["content"]
+
+
+class _ExpertSpy:
+    """A TextEnv proxy that remembers the expert path it handed out for each task (ScienceWorld's
+    gold path can differ from one load of a task to the next)."""
+
+    def __init__(self, env, paths: dict):
+        self._env, self._paths = env, paths
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def expert_actions(self, task):
+        self._paths[task.id] = self._env.expert_actions(task)
+        return self._paths[task.id]
+
+
+@pytest.fixture()
+def spied_sw(sw_spec):
+    """The shared-engine ScienceWorld spec, recording expert paths in `.paths`."""
+    paths: dict[str, list[str]] = {}
+    base = type(sw_spec)
+
+    class Spied(base):
+        def make_env(self, **options):
+            return _ExpertSpy(base.make_env(self, **options), paths)
+
+    spec = Spied()
+    spec.paths = paths
+    return spec
+
+
+@pytest.fixture(scope="module")
+def sw_train_tasks(sw_spec):
+    names = ("lifespan-longest-lived", "find-non-living-thing")  # gold paths of 5-6 steps
+    return [next(t for t in sw_spec.tasks("train") if t.name == n) for n in names]
+
+
+def test_scienceworld_gold_episodes_annotate_and_export(spied_sw, sw_train_tasks, tmp_path):
+    tasks = sw_train_tasks
+    result = evu.annotate("react+evu", env=spied_sw, tasks=tasks, out=tmp_path / "ann",
+                          model=ScriptedLM(from_prompt([])), cache_dir=tmp_path / "cache")  # fmt: skip
+    assert [r.episode_id for r in result.kept] == [t.id for t in tasks] and result.dropped == {}
+    for record in result.kept:
+        gold = spied_sw.paths[record.episode_id]
+        assert record.success and record.score == 100
+        assert [s.action for s in record.trajectory] == gold[: record.steps]  # played until success
+        for step in record.trajectory:
+            assert set(step.fields) == {"expectation", "verification", "belief_state", "thought"}
+            assert all(step.fields.values())
+            assert [c.origin for c in step.calls] == ["annotation", "expert"]
+            assert f"Chosen Action: {step.action}" in step.calls[0].messages[-1]["content"]
+    notes = json.loads((tmp_path / "ann" / "annotation.json").read_text())
+    assert notes["kept"] == 2 and notes["dropped"] == {} and notes["steps_missing_fields"] == 0
+
+    exported = evu.export(result.out, "messages", out=tmp_path / "sft.jsonl")
+    rows = [json.loads(line) for line in exported.path.read_text().splitlines()]
+    steps = [s for r in result.kept for s in r.trajectory]
+    assert len(rows) == len(steps) == exported.samples
+    assert exported.dropped == {"annotation": len(steps)}
+    for row, step in zip(rows, steps, strict=True):
+        assert row["messages"][:-1] == step.calls[1].messages  # the program's own prompt
+        target = row["messages"][-1]["content"]
+        names = ["expectation", "verification", "belief_state", "thought", "action"]
+        values, _ = parse_labelled(target, names)
+        assert values["action"] == step.action and all(values.values())
+        assert "Chosen Action" not in row["messages"][0]["content"] + row["messages"][1]["content"]
+    assert "Expert annotation" in exported.card.read_text()
+
+
+def test_an_expert_path_that_falls_short_is_dropped_and_counted(sw_spec, sw_train_tasks, tmp_path):
+    task = sw_train_tasks[1]  # its gold path has 5 steps, the last one completes the task
+    result = evu.annotate("react+dbi", env=sw_spec, tasks=[task], out=tmp_path / "short", max_steps=3,
+                          model=ScriptedLM(from_prompt([])), cache_dir=tmp_path / "cache")  # fmt: skip
+    assert result.kept == [] and result.dropped == {"expert_failed": [task.id]}
+    assert (tmp_path / "short" / "episodes.jsonl").read_text() == ""
+    notes = json.loads((tmp_path / "short" / "annotation.json").read_text())
+    assert notes["dropped"] == {"the expert path did not reach success": 1}
+    assert notes["dropped_episodes"] == {"expert_failed": [task.id]}
+
+
+@pytest.mark.alfworld
+def test_alfworld_generated_game_annotates_in_chained_mode(tmp_path, monkeypatch):
+    pytest.importorskip("alfworld")
+    from evu_programs.envs.alfworld import SPEC, generate_games
+
+    kinds = ["pick_and_place_simple"]
+    generate_games(tmp_path / "games", per_type=1, seed=3, split="train", task_types=kinds)
+    monkeypatch.setenv("ALFWORLD_DATA", str(tmp_path / "games"))
+    task = SPEC.tasks("train")[0]
+    env = SPEC.make_env()
+    try:
+        expert = env.expert_actions(task)
+    finally:
+        env.close()
+    result = evu.annotate("plan-and-act+evu", env="alfworld", tasks=[task], mode="chained",
+                          out=tmp_path / "ann", model=ScriptedLM(from_prompt([])))  # fmt: skip
+    (record,) = result.kept
+    assert record.success and [s.action for s in record.trajectory] == expert
+    assert record.trajectory[0].fields["plan"] and "plan" not in record.trajectory[1].fields
+    for step in record.trajectory:
+        assert step.fields["belief_state"] and step.fields["expectation"] and step.fields["verification"]
+    exported = evu.export(result.out, "sharegpt", out=tmp_path / "sft.json")
+    acts = [s for s in exported.selection.samples if s.step == "act"]
+    assert [s.completion for s in acts] == [f"Action: {a}" for a in expert]
+    assert exported.samples == 5 + 4 * (len(expert) - 1)  # estimate, verify, update, (plan), act
