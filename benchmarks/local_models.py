@@ -33,8 +33,8 @@ import dspy  # noqa: E402
 import evu_programs as evu  # noqa: E402
 from evu_programs.lm.local import local_server_url, shutdown_local_servers  # noqa: E402
 from evu_programs.lm.local_models import LOCAL_MODELS  # noqa: E402
-from evu_programs.prompting.gbnf import parse_gbnf  # noqa: E402
-from evu_programs.prompting.grammar import build_gbnf, fields_from_signature  # noqa: E402
+from evu_programs.prompting.gbnf.builder import build_gbnf, fields_from_signature  # noqa: E402
+from evu_programs.prompting.gbnf.matcher import parse_gbnf  # noqa: E402
 from evu_programs.prompting.parsing import parse_labelled  # noqa: E402
 from evu_programs.testing.scripted import ScriptedLM, gold_responder  # noqa: E402
 

@@ -16,6 +16,7 @@ from evu_programs.envs.registry import env_names, get_spec, make_env, tasks  # n
 from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError, UnknownNameError  # noqa: E402
 from evu_programs.program.agent import EvuProgram  # noqa: E402
 from evu_programs.program.build import build  # noqa: E402
+from evu_programs.program.config import ProgramConfig  # noqa: E402
 from evu_programs.program.steps import Step  # noqa: E402
 from evu_programs.program.variants import (  # noqa: E402
     Variant,
@@ -24,9 +25,11 @@ from evu_programs.program.variants import (  # noqa: E402
     get_variant,
     intervention_steps,
     register_variant,
+    variant_info,
     variants,
 )
-from evu_programs.records import EpisodeRecord, LMCall, RunManifest, StepRecord  # noqa: E402
+from evu_programs.records import EpisodeRecord, LMCall, StepRecord  # noqa: E402
+from evu_programs.runs.config import RunConfig, RunManifest  # noqa: E402
 
 __all__ = [
     "ActionTemplate",
@@ -38,6 +41,8 @@ __all__ = [
     "LMCall",
     "MissingDataError",
     "MissingDependencyError",
+    "ProgramConfig",
+    "RunConfig",
     "RunManifest",
     "Step",
     "StepRecord",
@@ -57,6 +62,7 @@ __all__ = [
     "register_variant",
     "run",
     "tasks",
+    "variant_info",
     "variants",
 ]
 

@@ -1,4 +1,6 @@
-"""Typed records of what a run did; written to disk as JSON with a schema version."""
+"""Typed trace records: what an episode did, call by call; written to disk as JSON with a schema
+version. They sit on the bottom floor (beside the env contract), so the program and the LM meter
+produce them without importing the run machinery."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ from pydantic import BaseModel, Field
 
 from evu_programs.envs.base import Task
 
-__all__ = ["SCHEMA_VERSION", "LMCall", "StepRecord", "EpisodeRecord", "RunManifest"]
+__all__ = ["SCHEMA_VERSION", "LMCall", "StepRecord", "EpisodeRecord"]
 
 SCHEMA_VERSION = 1
 
@@ -87,29 +89,3 @@ class EpisodeRecord(BaseModel):
     def grounding_rate(self) -> float:
         """Valid actions / actions (1.0 for an episode with no step)."""
         return (self.steps - self.invalid_actions) / self.steps if self.steps else 1.0
-
-
-class RunManifest(BaseModel):
-    """The configuration of a run (`manifest.json`); never holds a secret."""
-
-    schema_version: int = SCHEMA_VERSION
-    created: str
-    env: str
-    variant: str
-    mode: str
-    split: str
-    split_file: str | None = None
-    limit: int | None = None
-    max_steps: int | None = None
-    history: int | None = None
-    model: str
-    lm_kwargs: dict[str, Any] = Field(default_factory=dict)
-    adapter: str = "text"
-    constrain: str = "none"
-    cache_dir: str | None = None
-    generated_data: bool = Field(
-        default=False, description="Tasks are offline generated games, not benchmark."
-    )
-    versions: dict[str, str] = Field(default_factory=dict)
-    git_revision: str | None = None
-    n_tasks: int = 0

@@ -9,8 +9,11 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 import typer  # noqa: E402
 
+from evu_programs.cli.bench import bench  # noqa: E402
 from evu_programs.cli.listing import envs_command, variants_command  # noqa: E402
+from evu_programs.cli.report import report  # noqa: E402
 from evu_programs.cli.run import run_command  # noqa: E402
+from evu_programs.envs.registry import env_names, get_spec  # noqa: E402
 
 __all__ = ["app", "main"]
 
@@ -24,20 +27,21 @@ app.command("run")(run_command)
 app.command("variants")(variants_command)
 app.command("envs")(envs_command)
 
-# Commands whose modules are optional: mounted when present.
-for module, attr, name, kind in [
-    ("evu_programs.cli.report", "report", "report", "command"),
-    ("evu_programs.cli.bench", "bench", "bench", "command"),
-    ("evu_programs.cli.alfworld", "app", "alfworld", "group"),
-]:
-    try:
-        target = getattr(importlib.import_module(module), attr)
-    except (ImportError, AttributeError):
-        continue
-    if kind == "group":
-        app.add_typer(target, name=name)
-    else:
-        app.command(name)(target)
+app.command("report")(report)
+app.command("bench")(bench)
+
+
+def _mount_env_commands() -> None:
+    """Each env that declares its own commands (`EnvSpec.cli`) gets them as `evu <env> ...`.
+    A declared module that fails to import is a bug: it raises, it does not vanish."""
+    for name in env_names():
+        target = get_spec(name).cli
+        if target:
+            module, _, attr = target.partition(":")
+            app.add_typer(getattr(importlib.import_module(module), attr), name=name)
+
+
+_mount_env_commands()
 
 
 def main() -> None:

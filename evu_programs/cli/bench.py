@@ -15,7 +15,9 @@ __all__ = ["bench"]
 @user_errors
 def bench(
     config: Annotated[Path, typer.Argument(help="A grid config, e.g. benchmarks/paper/table1.toml")],
-    model: Annotated[str, typer.Option(help="'local' (embedded) or a LiteLLM model string")] = "local",
+    model: Annotated[
+        str | None, typer.Option(help="'local' or a LiteLLM model string (default: the config's, else local)")
+    ] = None,
     out: Annotated[Path, typer.Option(help="folder for the runs and the report")] = Path("runs/bench"),
     env: Annotated[list[str] | None, typer.Option(help="only these envs of the grid (repeatable)")] = None,
     workers: Annotated[int | None, typer.Option(help="episodes in parallel (overrides the config)")] = None,

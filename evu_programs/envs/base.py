@@ -86,6 +86,16 @@ class EnvSpec(ABC):
     splits: tuple[str, ...]
     #: True when `valid_actions()` is cheap and the prompt should list them each step.
     lists_valid_actions: bool = False
+    #: Distributions whose versions a run's manifest records (the env's engine and its data).
+    versioned_packages: tuple[str, ...] = ()
+    #: Import path (`module:attribute`) of a typer app with this env's own commands, mounted
+    #: by the CLI as `evu <name> ...`; None when the env has none.
+    cli: str | None = None
+
+    @property
+    def instructions_template(self) -> str:
+        """The jinja2 template (under `templates/`) of this env's fixed rules and action grammar."""
+        return f"{self.name}/instructions.jinja"
 
     @abstractmethod
     def make_env(self, **options: Any) -> TextEnv:

@@ -42,11 +42,11 @@ def make_env(name: str, **options: Any) -> TextEnv:
 
 
 def tasks(
-    name: str, split: str, split_file: str | Path | None = None, limit: int | None = None
+    env: str | EnvSpec, split: str, split_file: str | Path | None = None, limit: int | None = None
 ) -> list[Task]:
-    """The tasks of `split` (or of a `[task, variation]` list file) for env `name`."""
-    spec = get_spec(name)
+    """The tasks of `split` (or of a `[task, variation]` list file) for env `env` (a name or a spec)."""
+    spec = env if isinstance(env, EnvSpec) else get_spec(env)
     if split_file is None and split not in spec.splits:
-        raise UnknownNameError(f"{name} split", split, spec.splits)
+        raise UnknownNameError(f"{spec.name} split", split, spec.splits)
     found = spec.tasks(split, Path(split_file) if split_file is not None else None)
     return found[:limit] if limit is not None else found

@@ -12,6 +12,7 @@ from typing import Any
 import dspy
 
 from evu_programs.errors import EvuError
+from evu_programs.lm.backends import is_local, local_key
 
 __all__ = ["make_lm", "configure_cache", "default_cache_dir", "describe_lm", "is_local"]
 
@@ -37,28 +38,30 @@ def configure_cache(cache_dir: str | Path | None = None) -> Path:
     return path
 
 
-def is_local(model: str) -> bool:
-    return model == "local" or model.startswith("local:")
-
-
 def make_lm(
     model: str,
     *,
     temperature: float = 0.0,
     max_tokens: int | None = None,
     engine: str | None = None,
+    retries: int | None = None,
+    timeout: float | None = None,
     **kwargs: Any,
 ) -> dspy.BaseLM:
     """A DSPy LM for `model`; unknown providers fail here with a one-line `EvuError`.
 
     `engine` is DSPy's transport choice: None/"auto" lets DSPy pick (its own client for
-    OpenAI-compatible endpoints, LiteLLM for the rest); "litellm" sends every call through LiteLLM."""
+    OpenAI-compatible endpoints, LiteLLM for the rest); "litellm" sends every call through LiteLLM.
+    `retries` and `timeout` are DSPy's / LiteLLM's own (`num_retries`, `timeout` in seconds)."""
+    if retries is not None:
+        kwargs["num_retries"] = retries
+    if timeout is not None:
+        kwargs["timeout"] = timeout
     if is_local(model):
         from evu_programs.lm.local import local_lm
 
-        name = model.partition(":")[2] or None
         extra = {"max_tokens": max_tokens} if max_tokens else {}
-        return local_lm(name, temperature=temperature, **extra, **kwargs)
+        return local_lm(local_key(model), temperature=temperature, **extra, **kwargs)
     import litellm
 
     try:

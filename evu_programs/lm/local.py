@@ -31,7 +31,7 @@ from evu_programs.lm.local_models import DEFAULT_LOCAL_MODEL, LOCAL_MODELS, Loca
 if TYPE_CHECKING:
     import dspy
 
-__all__ = ["local_lm", "local_server_url", "shutdown_local_servers", "is_local_model", "LOCAL_API_KEY"]
+__all__ = ["local_lm", "local_server_url", "shutdown_local_servers", "LOCAL_API_KEY"]
 
 LOCAL_API_KEY = "evu-local-no-key"  # a placeholder: the embedded server checks no key
 DEFAULT_MAX_TOKENS = 256
@@ -48,11 +48,6 @@ _lock = threading.Lock()
 _servers: dict[str, _Running] = {}
 # Servers inherited through fork() belong to the parent: a child must never destroy them.
 _inherited: list[_Running] = []
-
-
-def is_local_model(model: str) -> bool:
-    """True when a LiteLLM model string names the embedded server (`openai/<LOCAL_MODELS key>`)."""
-    return model.startswith("openai/") and model.split("/", 1)[1] in LOCAL_MODELS
 
 
 def _import_xllamacpp() -> Any:

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import weakref
-from typing import Any, Literal
+from typing import Any
 
 import dspy
 from dspy.utils.exceptions import AdapterParseError
 
 from evu_programs.envs.base import EnvSpec, StepResult, Task, TextEnv
-from evu_programs.errors import EvuError, UnknownNameError
+from evu_programs.errors import EvuError
+from evu_programs.lm.constraint import NO_CONSTRAINT, Constraint
 from evu_programs.lm.meter import CallMeter
 from evu_programs.program.compose import chain, context_fields, fuse
+from evu_programs.program.config import ProgramConfig
 from evu_programs.program.context import ContextPolicy, Turn
 from evu_programs.program.envpool import EnvPool
 from evu_programs.program.variants import Variant
@@ -19,10 +21,8 @@ from evu_programs.prompting.adapter import make_adapter
 from evu_programs.prompting.templates import render
 from evu_programs.records import StepRecord
 
-__all__ = ["EvuProgram", "MODES", "CONSTRAINTS", "NO_ACTION_OBSERVATION"]
+__all__ = ["EvuProgram", "NO_ACTION_OBSERVATION"]
 
-MODES = ("fused", "chained")
-CONSTRAINTS = ("none", "format", "actions")
 NO_ACTION_OBSERVATION = "No action could be read from your reply. Write one line starting with 'Action:'."
 
 
@@ -30,38 +30,37 @@ class EvuProgram(dspy.Module):
     """Plays `task` with `variant` on env `spec`; returns success, score and the trajectory.
 
     Binds no LM: it uses the LM configured in DSPy. Each call leases its own env from a pool,
-    so one instance can run episodes in several threads."""
+    so one instance can run episodes in several threads. `config` holds every knob (see
+    `ProgramConfig`); `constraint` is the decoding constraint already resolved against the LM
+    that will play (built by `build()`), so no call reads it from global settings."""
 
     def __init__(
         self,
         variant: Variant,
         spec: EnvSpec,
-        mode: Literal["fused", "chained"] = "fused",
-        history: int | None = None,
-        strict_estimate: bool = True,
-        max_steps: int | None = None,
-        adapter: str = "text",
-        constrain: str = "none",
-        env_options: dict[str, Any] | None = None,
+        config: ProgramConfig | None = None,
+        constraint: Constraint = NO_CONSTRAINT,
     ):
         super().__init__()
-        if mode not in MODES:
-            raise UnknownNameError("mode", mode, MODES)
-        if constrain not in CONSTRAINTS:
-            raise UnknownNameError("constraint", constrain, CONSTRAINTS)
-        if constrain != "none" and adapter != "text":
-            raise EvuError(f"--constrain {constrain} needs the text adapter (the grammar is labelled text)")
-        if max_steps is not None and max_steps < 1:
-            raise EvuError("max_steps must be at least 1")
-        self.variant, self.spec, self.mode = variant, spec, mode
-        self.max_steps, self.constrain, self.adapter_name = max_steps, constrain, adapter
-        self.adapter = make_adapter(adapter)
-        self.context = ContextPolicy(variant.keeps_belief, history, variant.base_fields[:-1])
+        config = config or ProgramConfig(variant=variant.name, env=spec.name)
+        config.check()
+        if constraint.kind != config.constraint_kind:
+            raise EvuError(
+                f"constraint {constraint.kind!r} differs from the config's {config.constraint_kind!r}"
+            )
+        self.variant, self.spec, self.config, self.constraint = variant, spec, config, constraint
+        self.mode, self.max_steps = config.mode, config.max_steps
+        self.adapter = make_adapter(config.adapter)
+        self.context = ContextPolicy(
+            variant.keeps_belief, config.history, variant.base_fields[:-1], variant.carried
+        )
         self.instructions = render(
-            f"{spec.name}/instructions.jinja",
+            spec.instructions_template,
             action_templates=spec.action_templates(),
             **spec.template_context(),
         )
+        mode, strict_estimate = config.mode, config.strict_estimate
+        self._templates = [a.template for a in spec.action_templates()]
         lists = spec.lists_valid_actions
         if mode == "fused":
             later = context_fields(variant.keeps_belief, variant.plans, first=False, lists_actions=lists)
@@ -77,7 +76,7 @@ class EvuProgram(dspy.Module):
                 if hasattr(self, step.name):
                     raise EvuError(f"step name {step.name!r} clashes with a program attribute")
                 setattr(self, step.name, dspy.Predict(signature))
-        self._envs = EnvPool(lambda: spec.make_env(**(env_options or {})))
+        self._envs = EnvPool(spec, config.env_options)
         weakref.finalize(self, self._envs.close)  # at garbage collection or at exit
 
     # -- one decision -------------------------------------------------------------------------
@@ -88,17 +87,7 @@ class EvuProgram(dspy.Module):
         return [(s.name, getattr(self, s.name)) for s in self.variant.steps_at(t == 0)]
 
     def _lm_kwargs(self, predictor: dspy.Predict, valid: list[str] | None) -> dict[str, Any]:
-        if self.constrain == "none":
-            return {}
-        from evu_programs.prompting import grammar  # constrained decoding (its own module)
-
-        fields = grammar.fields_from_signature(predictor.signature)
-        if self.constrain == "actions" and "action" in predictor.signature.output_fields:
-            templates = [a.template for a in self.spec.action_templates()]
-            gbnf = grammar.build_gbnf(fields, mode="actions", actions=valid, action_templates=templates)
-        else:  # `format`, and steps that write no action
-            gbnf = grammar.build_gbnf(fields, mode="format")
-        return grammar.constraint_kwargs(getattr(dspy.settings.lm, "model", ""), gbnf)
+        return self.constraint.request(self.constraint.grammar(predictor.signature, valid, self._templates))
 
     def _decide_step(self, t: int, context: dict[str, str], valid: list[str] | None, meter: CallMeter):
         """Run the steps active at env step t; returns (fields, parse_error)."""
@@ -107,7 +96,7 @@ class EvuProgram(dspy.Module):
         for name, predictor in self._calls_at(t):
             signature = predictor.signature
             inputs = {k: v for k, v in {**context, **produced}.items() if k in signature.input_fields}
-            with meter.scope(name, self.constrain):
+            with meter.scope(name, self.constraint.kind):
                 try:
                     out = predictor(**inputs, config=self._lm_kwargs(predictor, valid))
                     values = {k: str(out.get(k) or "").strip() for k in signature.output_fields}
@@ -127,19 +116,18 @@ class EvuProgram(dspy.Module):
     def _play(self, env: TextEnv, task: Task) -> dspy.Prediction:
         start = env.reset(task)
         limit = min(task.max_steps, self.max_steps or task.max_steps)
-        need_valid = self.spec.lists_valid_actions or self.constrain == "actions"
+        need_valid = self.spec.lists_valid_actions or self.constraint.kind == "actions"
         meter, turns, records = CallMeter(), [], []
-        observation, plan, last = start.observation, "", StepResult(observation=start.observation)
+        observation, last = start.observation, StepResult(observation=start.observation)
         for t in range(limit):
             valid = env.valid_actions() if need_valid else None
-            context = self.context.inputs(start.goal, turns, observation, plan, valid)
+            context = self.context.inputs(start.goal, turns, observation, valid)
             fields, parse_error = self._decide_step(t, context, valid, meter)
             action = fields.pop("action", "")
             if action:
                 last = env.step(action)
             else:
                 last = StepResult(observation=NO_ACTION_OBSERVATION, valid=False, score=last.score)
-            plan = plan or fields.get("plan", "")
             records.append(
                 StepRecord(
                     t=t,

@@ -4,49 +4,57 @@ from __future__ import annotations
 
 from typing import Any
 
+import dspy
+
 from evu_programs.envs.base import EnvSpec
 from evu_programs.envs.registry import get_spec
+from evu_programs.errors import EvuError
+from evu_programs.lm.constraint import NO_CONSTRAINT, Constraint
 from evu_programs.program.agent import EvuProgram
+from evu_programs.program.config import ProgramConfig, validated
 from evu_programs.program.variants import Variant, get_variant
 
 __all__ = ["build"]
 
 
+def _model_name(lm: dspy.BaseLM | str | None) -> str:
+    if isinstance(lm, str):
+        return lm
+    chosen = lm if lm is not None else dspy.settings.lm
+    if chosen is None:
+        raise EvuError(
+            "a decoding constraint depends on the LM: pass build(..., lm=...) or dspy.configure(lm=...)"
+        )
+    return str(getattr(chosen, "model", "") or "")
+
+
 def build(
-    variant: str | Variant,
+    variant: str | Variant = "react+evu",
     env: str | EnvSpec = "scienceworld",
     mode: str = "fused",
     *,
-    history: int | None = None,
-    strict_estimate: bool = True,
-    max_steps: int | None = None,
-    adapter: str = "text",
-    constrain: str = "none",
-    env_options: dict[str, Any] | None = None,
+    lm: dspy.BaseLM | str | None = None,
+    backend: str | None = None,
+    **options: Any,
 ) -> EvuProgram:
     """Compose `variant` for `env` into a `dspy.Module`; binds no LM (configure one with DSPy).
 
     Args:
-        variant: a registered name such as "react+evu", or a `Variant` you built.
-        env: an env name ("scienceworld", "alfworld", "virtualhome") or an `EnvSpec`.
+        variant: a registered name such as "react+evu", an import path "pkg.mod:attr", or a `Variant`.
+        env: an env name ("scienceworld", "alfworld", "virtualhome") or an `EnvSpec` (registered or not).
         mode: "fused" (one LM call per env step) or "chained" (one call per composition step).
-        history: how many past turns the prompt keeps (None = all).
-        strict_estimate: in chained mode, Estimate does not see the new observation.
-        max_steps: cap on every task's own step limit.
-        adapter: "text" (labelled text, default), "chat" or "json" (DSPy's adapters).
-        constrain: decoding constraint "none", "format" or "actions".
-        env_options: passed to the env's constructor (e.g. {"jvm_heap": "256m"}).
+        lm: the LM (or its model string) that will play; with a decoding constraint it decides
+            which backend carries the grammar (default: the LM configured in DSPy now).
+        backend: force the grammar backend ("llama.cpp", "vllm", "vllm-legacy").
+        **options: any other `ProgramConfig` field: history, strict_estimate, max_steps, adapter,
+            constrain ("none", "format", "actions"), env_options.
     """
     spec = env if isinstance(env, EnvSpec) else get_spec(env)
     chosen = variant if isinstance(variant, Variant) else get_variant(variant)
-    return EvuProgram(
-        chosen,
-        spec,
-        mode=mode,
-        history=history,
-        strict_estimate=strict_estimate,
-        max_steps=max_steps,
-        adapter=adapter,
-        constrain=constrain,
-        env_options=env_options,
-    )
+    name = variant if isinstance(variant, str) else chosen.name
+    config = validated(ProgramConfig, variant=name, env=spec.name, mode=mode, **options)
+    config.check()
+    constraint = NO_CONSTRAINT
+    if config.constraint_kind != "none":
+        constraint = Constraint.for_model(config.constraint_kind, _model_name(lm), backend)
+    return EvuProgram(chosen, spec, config, constraint)

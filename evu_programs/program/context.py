@@ -15,6 +15,7 @@ __all__ = ["Turn", "ContextPolicy", "NO_ACTION_YET", "NO_BELIEF_YET"]
 
 NO_ACTION_YET = "none"
 NO_BELIEF_YET = "none yet"
+_CARRIED_DEFAULTS = {"previous_belief": NO_BELIEF_YET}
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,7 @@ class ContextPolicy:
     keeps_belief: bool
     history: int | None = None
     reasoning_fields: tuple[str, ...] = ()  # shown in interleaved history, e.g. ('thought',)
+    carried: dict[str, str] = field(default_factory=dict)  # context input -> the output it shows
 
     def __post_init__(self) -> None:
         if self.history is not None and self.history < 0:
@@ -63,12 +65,20 @@ class ContextPolicy:
             blocks.append("\n".join(lines))
         return "\n\n".join(blocks)
 
+    def carried_value(self, turns: Sequence[Turn], target: str) -> str:
+        """The latest non-empty value of the output carried into input `target` (a belief that
+        failed to parse leaves the previous one in place)."""
+        output = self.carried.get(target)
+        for turn in reversed(turns):
+            if output and turn.fields.get(output):
+                return turn.fields[output]
+        return _CARRIED_DEFAULTS.get(target, "")
+
     def inputs(
         self,
         goal: str,
         turns: Sequence[Turn],
         observation: str,
-        plan: str = "",
         valid_actions: Sequence[str] | None = None,
     ) -> dict[str, str]:
         """Every context field's value (a composition passes on the ones its prompt holds)."""
@@ -77,8 +87,8 @@ class ContextPolicy:
             "goal": goal,
             "history": self.render_history(turns),
             "previous_action": last.action if last and last.action else NO_ACTION_YET,
-            "previous_belief": (last.fields.get("belief_state") if last else None) or NO_BELIEF_YET,
-            "plan": plan,
+            "previous_belief": self.carried_value(turns, "previous_belief"),
+            "plan": self.carried_value(turns, "plan"),
             "valid_actions": "\n".join(f"- {a}" for a in valid_actions) if valid_actions else "",
             "observation": observation,
         }

@@ -3,22 +3,33 @@
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
-from evu_programs.envs.base import TextEnv
+from evu_programs.envs.base import EnvSpec, TextEnv
 
 __all__ = ["EnvPool"]
 
 
 class EnvPool:
-    """Leases idle envs (starting one when none is idle); closes them all on close()."""
+    """Leases idle envs of `spec` (starting one when none is idle); closes them all on close().
 
-    def __init__(self, factory: Callable[[], TextEnv]):
-        self._factory = factory
+    A copy of a pool (`copy.deepcopy`, as DSPy's optimisers make of a program) is a new, empty
+    pool of the same spec and options: copies never share an env, so closing one never touches
+    another's."""
+
+    def __init__(self, spec: EnvSpec, options: dict[str, Any] | None = None):
+        self.spec, self.options = spec, dict(options or {})
         self._idle: list[TextEnv] = []
         self._all: list[TextEnv] = []
         self._lock = threading.Lock()
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> EnvPool:
+        return EnvPool(self.spec, self.options)
+
+    def _factory(self) -> TextEnv:
+        return self.spec.make_env(**self.options)
 
     @contextmanager
     def lease(self) -> Iterator[TextEnv]:

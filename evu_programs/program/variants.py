@@ -1,14 +1,19 @@
 """The variant registry: a variant is a belief intervention (steps) + a base policy (steps).
 
-Names are `<base>` or `<base>+<intervention>`; `variants()` lists them all."""
+Names are `<base>` or `<base>+<intervention>`; `variants()` lists them all. The registry also
+holds what reports and plots show of a variant (label, colour, order, the baseline it is compared
+with), so no other module re-lists variant names. A name may also be an import path
+`package.module:attribute` naming a `Variant`, which makes user variants reachable from the CLI
+in a new process."""
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import signatures as sig
-from evu_programs.errors import UnknownNameError
+from evu_programs.errors import EvuError, UnknownNameError
 from evu_programs.program.steps import Step, rename_output
 
 __all__ = [
@@ -21,7 +26,22 @@ __all__ = [
     "base_steps",
     "intervention_steps",
     "custom_variant",
+    "VariantInfo",
+    "variant_info",
 ]
+
+#: Display labels and order of base policies; interventions: label and colour, in display order.
+BASE_LABELS = {"nothinking": "NoThinking", "react": "ReAct", "plan-and-act": "Plan-and-Act"}
+INTERVENTION_STYLE: dict[str, tuple[str, str]] = {
+    "": ("NoneBI", "#9e9e9e"),
+    "dbi": ("DBI", "#8fb3d9"),
+    "obi": ("OBI", "#5b8fc7"),
+    "reflact": ("ReflAct", "#e6b35c"),
+    "vagen": ("VAGEN", "#9c7fc4"),
+    "multi-reflection": ("Multi-Refl.", "#7fb88f"),
+    "evu": ("EVU", "#c8453a"),
+}
+_OTHER_COLOUR = "#555555"
 
 MULTI_REFLECTION_ROUNDS = 3
 
@@ -33,6 +53,9 @@ class Variant:
     name: str
     base: tuple[Step, ...]
     intervention: tuple[Step, ...] = ()
+    label: str | None = None
+    colour: str | None = None
+    baseline: str | None = None
 
     def __post_init__(self) -> None:
         outputs = [o for s in self.steps for o in s.outputs]
@@ -56,17 +79,29 @@ class Variant:
         return tuple(o for s in self.steps for o in s.outputs)
 
     @property
+    def carried(self) -> dict[str, str]:
+        """Context input -> the output shown in it at later env steps, as the steps declare."""
+        return {target: output for s in self.steps for output, target in s.carries}
+
+    @property
     def keeps_belief(self) -> bool:
         """A belief state replaces the raw observation history in the context."""
-        return "belief_state" in self.fields
+        return "previous_belief" in self.carried
 
     @property
     def plans(self) -> bool:
-        return any(s.first_only and "plan" in s.outputs for s in self.steps)
+        return "plan" in self.carried
+
+    @property
+    def info(self) -> VariantInfo:
+        return variant_info(self)
 
     @property
     def base_fields(self) -> tuple[str, ...]:
         return tuple(o for s in self.base for o in s.outputs)
+
+
+_BELIEF = (("belief_state", "previous_belief"),)
 
 
 def _estimate() -> Step:
@@ -84,13 +119,19 @@ def _multi_reflection() -> tuple[Step, ...]:
 BASES: dict[str, Callable[[], tuple[Step, ...]]] = {
     "nothinking": lambda: (Step("act", sig.Act),),
     "react": lambda: (Step("think", sig.Think), Step("act", sig.Act)),
-    "plan-and-act": lambda: (Step("plan", sig.Plan, first_only=True), Step("act", sig.Act)),
+    "plan-and-act": lambda: (
+        Step("plan", sig.Plan, first_only=True, carries=(("plan", "plan"),)),
+        Step("act", sig.Act),
+    ),
 }
 
 INTERVENTIONS: dict[str, Callable[[], tuple[Step, ...]]] = {
-    "evu": lambda: (_estimate(), Step("verify", sig.Verify), Step("update", sig.Update)),
-    "dbi": lambda: (Step("believe", sig.DirectBelief),),
-    "obi": lambda: (Step("restate", sig.RestateObservation), Step("believe", sig.DirectBelief)),
+    "evu": lambda: (_estimate(), Step("verify", sig.Verify), Step("update", sig.Update, carries=_BELIEF)),
+    "dbi": lambda: (Step("believe", sig.DirectBelief, carries=_BELIEF),),
+    "obi": lambda: (
+        Step("restate", sig.RestateObservation),
+        Step("believe", sig.DirectBelief, carries=_BELIEF),
+    ),
     "reflact": lambda: (Step("reflect", sig.Reflect),),
     "vagen": lambda: (Step("look_ahead", sig.LookAhead),),
     "multi-reflection": _multi_reflection,
@@ -119,8 +160,26 @@ def variants() -> list[str]:
     return names + sorted(_CUSTOM)
 
 
+def _from_import_path(path: str) -> Variant:
+    module, _, attr = path.strip().partition(":")
+    try:
+        found = getattr(importlib.import_module(module), attr)
+    except ImportError as exc:
+        raise EvuError(f"variant {path!r}: cannot import module {module!r} ({exc})") from None
+    except AttributeError:
+        raise EvuError(f"variant {path!r}: module {module!r} has no attribute {attr!r}") from None
+    if callable(found) and not isinstance(found, Variant):
+        found = found()
+    if not isinstance(found, Variant):
+        raise EvuError(f"variant {path!r} is a {type(found).__name__}, not an evu_programs Variant")
+    return found
+
+
 def get_variant(name: str) -> Variant:
-    """The variant called `name`; an unknown name raises `UnknownNameError` listing the valid ones."""
+    """The variant called `name`, or the `Variant` at import path `pkg.module:attr`; an unknown
+    name raises `UnknownNameError` listing the valid ones."""
+    if ":" in name:
+        return _from_import_path(name)
     key = name.strip().lower()
     if key in _CUSTOM:
         return _CUSTOM[key]
@@ -141,6 +200,68 @@ def register_variant(variant: Variant, *, replace: bool = False) -> Variant:
     return variant
 
 
-def custom_variant(name: str, steps: Sequence[Step], base: str = "nothinking") -> Variant:
-    """A variant made of your own steps placed before base policy `base`."""
-    return Variant(name, base=base_steps(base), intervention=tuple(steps))
+def custom_variant(
+    name: str,
+    steps: Sequence[Step],
+    base: str = "nothinking",
+    *,
+    label: str | None = None,
+    colour: str | None = None,
+    baseline: str | None = None,
+) -> Variant:
+    """A variant made of your own steps placed before base policy `base`; `baseline` (default:
+    the base policy alone) is what reports compare it with."""
+    return Variant(
+        name,
+        base=base_steps(base),
+        intervention=tuple(steps),
+        label=label,
+        colour=colour,
+        baseline=baseline or base,
+    )
+
+
+@dataclass(frozen=True)
+class VariantInfo:
+    """How reports and plots show a variant."""
+
+    name: str
+    base: str
+    intervention: str  # "" for none
+    label: str
+    base_label: str
+    intervention_label: str
+    colour: str
+    baseline: str | None  # the variant it is compared with (its base policy alone), or None
+    order: tuple[int, str, int, str]
+
+
+def variant_info(variant: str | Variant) -> VariantInfo:
+    """Display metadata of a variant by name (registered or not: a run directory may name a
+    custom variant this process never registered) or of a `Variant`."""
+    if isinstance(variant, str):
+        key = variant.strip().lower()
+        variant = _CUSTOM.get(key, variant)
+    name = variant.name if isinstance(variant, Variant) else variant.strip().lower()
+    base, _, intervention = name.partition("+")
+    base_order = list(BASE_LABELS).index(base) if base in BASE_LABELS else len(BASE_LABELS)
+    known = intervention in INTERVENTION_STYLE
+    i_label, i_colour = INTERVENTION_STYLE.get(intervention, (intervention, _OTHER_COLOUR))
+    i_order = list(INTERVENTION_STYLE).index(intervention) if known else len(INTERVENTION_STYLE)
+    b_label = BASE_LABELS.get(base, base)
+    label = b_label + (f"+{i_label}" if intervention else "")
+    baseline = base if intervention else None
+    if isinstance(variant, Variant):
+        label, i_colour = variant.label or label, variant.colour or i_colour
+        baseline = variant.baseline or baseline
+    return VariantInfo(
+        name=name,
+        base=base,
+        intervention=intervention,
+        label=label,
+        base_label=b_label,
+        intervention_label=i_label,
+        colour=i_colour,
+        baseline=baseline,
+        order=(base_order, base, i_order, intervention),
+    )

@@ -7,7 +7,6 @@ where it stopped, then writes `OUT/report.md`, `OUT/report.csv` and `OUT/report.
 
 from __future__ import annotations
 
-import inspect
 import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -16,12 +15,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from evu_programs.errors import EvuError, MissingDataError
+from evu_programs.runs.config import RunConfig
 
 __all__ = ["BenchConfig", "RunSpec", "BenchOutcome", "load_config", "expand", "run_bench", "RUN_OPTIONS"]
 
-#: Settings a config may pass on to `evu.run` (the grid itself fixes variant, env, split, out).
-RUN_OPTIONS = ("mode", "limit", "max_steps", "history", "workers", "adapter", "constrain", "env_options",
-               "split_file", "cache_dir", "model")  # fmt: skip
+#: Settings a config may pass on to `evu.run`: every `RunConfig` field but those the grid itself
+#: fixes (variant, env, split) and the program file's hash (computed from the file).
+RUN_OPTIONS = tuple(n for n in RunConfig.model_fields if n not in ("variant", "env", "split", "program_hash"))
 
 
 def _check_options(options: dict[str, Any], where: str) -> dict[str, Any]:
@@ -145,9 +145,10 @@ def run_bench(
 ) -> BenchOutcome:
     """Run every cell of `config` into `out/<env>-<split>-<variant>/` (resuming), then report.
 
-    `model` is what `evu.run` takes (a LiteLLM string, "local", a `dspy.LM`, or None for the LM
-    configured in DSPy). A cell that fails with a user error (e.g. an env's data is missing) is
-    recorded in `failed` and the grid goes on. `overrides` (e.g. limit=5) replace config settings."""
+    `model` is what `evu.run` takes (a LiteLLM string, "local", a `dspy.LM`); None leaves the
+    config's `[run] model` in force (else the LM configured in DSPy, else the embedded model). A
+    cell that fails with a user error (e.g. an env's data is missing) is recorded in `failed` and
+    the grid goes on. `overrides` (e.g. limit=5) replace config settings."""
     from evu_programs.runs.runner import run
 
     out = Path(out)
@@ -156,12 +157,11 @@ def run_bench(
     if dry_run:
         outcome.runs = [out / s.dirname for s in specs]
         return outcome
-    accepted = set(inspect.signature(run).parameters)
     for spec in specs:
         run_dir = out / spec.dirname
         if on_run:
             on_run(spec, run_dir)
-        options = {k: v for k, v in spec.options.items() if k in accepted}
+        options = dict(spec.options)
         if model is not None:  # the caller's model wins over a config's `run.model`
             options["model"] = model
         try:

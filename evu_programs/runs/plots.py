@@ -11,30 +11,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from evu_programs.errors import MissingDependencyError
+from evu_programs.program.variants import variant_info
 from evu_programs.runs.metrics import SplitSummary, wilson_interval
-from evu_programs.runs.report import INTERVENTIONS, Comparison, TableRow, split_variant
+from evu_programs.runs.report import Comparison, TableRow
 
 __all__ = ["plot_comparison"]
-
-BASE_NAMES = {"nothinking": "NoThinking", "react": "ReAct", "plan-and-act": "Plan-and-Act"}
-INTERVENTION_NAMES = {
-    "": "NoneBI",
-    "dbi": "DBI",
-    "obi": "OBI",
-    "reflact": "ReflAct",
-    "vagen": "VAGEN",
-    "multi-reflection": "Multi-Refl.",
-    "evu": "EVU",
-}
-COLOURS = {
-    "": "#9e9e9e",
-    "dbi": "#8fb3d9",
-    "obi": "#5b8fc7",
-    "reflact": "#e6b35c",
-    "vagen": "#9c7fc4",
-    "multi-reflection": "#7fb88f",
-    "evu": "#c8453a",
-}
 
 COST_PANELS: tuple[tuple[str, Callable[[SplitSummary], float]], ...] = (
     ("tokens / task", lambda s: s.tokens_per_task),
@@ -45,20 +26,24 @@ COST_PANELS: tuple[tuple[str, Callable[[SplitSummary], float]], ...] = (
 
 
 def _group_key(row: TableRow, vary: bool) -> str:
-    base, _ = split_variant(row.method.variant)
-    name = BASE_NAMES.get(base, base)
+    name = variant_info(row.method.variant).base_label
     return f"{name}\n{row.method.model} {row.method.mode}" if vary else name
 
 
-def _layout(table: Comparison) -> tuple[list[str], list[str], dict[tuple[str, str], TableRow]]:
-    """Groups (bases) on the x axis, interventions as bars, and the row of each (group, bar)."""
+Bar = tuple[str, str, str]  # (intervention, label, colour)
+
+
+def _layout(table: Comparison) -> tuple[list[str], list[Bar], dict[tuple[str, str], TableRow]]:
+    """Groups (bases) on the x axis, interventions as bars (with the registry's label and colour),
+    and the row of each (group, intervention)."""
     methods = [r for r in table.rows if r.kind == "method"]
     vary = len({(r.method.model, r.method.mode) for r in methods}) > 1
-    cells = {(_group_key(r, vary), split_variant(r.method.variant)[1]): r for r in methods}
+    infos = {r.method.variant: variant_info(r.method.variant) for r in methods}
+    cells = {(_group_key(r, vary), infos[r.method.variant].intervention): r for r in methods}
     groups = list(dict.fromkeys(_group_key(r, vary) for r in methods))  # rows are in display order
-    known = [i for i in INTERVENTIONS if any(b == i for _, b in cells)]
-    extra = sorted({b for _, b in cells} - set(INTERVENTIONS))
-    return groups, known + extra, cells
+    ordered = sorted(infos.values(), key=lambda i: i.order[2:])
+    bars = list(dict.fromkeys((i.intervention, i.intervention_label, i.colour) for i in ordered))
+    return groups, bars, cells
 
 
 def _pooled_rate(row: TableRow, env: str, generated: bool) -> tuple[float, float, float] | None:
@@ -77,7 +62,7 @@ def _bars(ax, groups, bars, value_of, labels: bool = False) -> None:  # noqa: AN
     """Grouped bars; value_of(group, bar) -> (value, err_low, err_high) or None; `labels` writes
     each bar's value at its foot."""
     width = min(0.8 / max(len(bars), 1), 0.22)  # narrow bars stay narrow when there are few
-    for j, bar in enumerate(bars):
+    for j, (bar, label, colour) in enumerate(bars):
         xs, ys, errs = [], [], [[], []]
         for i, group in enumerate(groups):
             got = value_of(group, bar)
@@ -94,8 +79,8 @@ def _bars(ax, groups, bars, value_of, labels: bool = False) -> None:  # noqa: AN
                 xs,
                 ys,
                 width * 0.95,
-                color=COLOURS.get(bar, "#555555"),
-                label=INTERVENTION_NAMES.get(bar, bar),
+                color=colour,
+                label=label,
                 yerr=errs if has_err else None,
                 capsize=2 if has_err else 0,
                 error_kw={"elinewidth": 0.8, "alpha": 0.7},

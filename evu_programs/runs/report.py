@@ -18,13 +18,13 @@ from rich.console import Console
 from rich.table import Table
 
 from evu_programs.errors import EvuError, MissingDataError
-from evu_programs.records import EpisodeRecord, RunManifest
+from evu_programs.program.variants import variant_info
+from evu_programs.records import EpisodeRecord
+from evu_programs.runs.config import RunManifest
 from evu_programs.runs.metrics import SplitSummary, summarize
 from evu_programs.runs.store import EPISODES, load_manifest, read_episodes
 
 __all__ = [
-    "BASES",
-    "INTERVENTIONS",
     "Run",
     "Column",
     "Method",
@@ -33,16 +33,11 @@ __all__ = [
     "load_run",
     "find_run_dirs",
     "load_runs",
-    "split_variant",
     "build_comparison",
     "to_markdown",
     "write_csv",
     "print_tables",
 ]
-
-#: Display order of base policies and belief interventions ("" = none).
-BASES = ("nothinking", "react", "plan-and-act")
-INTERVENTIONS = ("", "dbi", "obi", "reflact", "vagen", "multi-reflection", "evu")
 
 
 def load_run(run_dir: str | Path) -> tuple[RunManifest, list[EpisodeRecord]]:
@@ -97,12 +92,6 @@ def load_runs(paths: Iterable[str | Path]) -> list[Run]:
     return runs
 
 
-def split_variant(variant: str) -> tuple[str, str]:
-    """'react+evu' -> ('react', 'evu'); 'react' -> ('react', '')."""
-    base, _, intervention = variant.partition("+")
-    return base, intervention
-
-
 @dataclass(frozen=True, order=True)
 class Column:
     """One env x split column; generated-data runs form columns of their own."""
@@ -126,11 +115,8 @@ class Method:
     mode: str
 
     def sort_key(self) -> tuple:
-        """Display order: model, mode, then the paper's base and intervention order."""
-        base, intervention = split_variant(self.variant)
-        b = BASES.index(base) if base in BASES else len(BASES)
-        i = INTERVENTIONS.index(intervention) if intervention in INTERVENTIONS else len(INTERVENTIONS)
-        return (self.model, self.mode, b, base, i, intervention)
+        """Display order: model, mode, then the registry's base and intervention order."""
+        return (self.model, self.mode, *variant_info(self.variant).order)
 
 
 @dataclass
@@ -205,9 +191,10 @@ def build_comparison(runs: Sequence[Run]) -> Comparison:
     out: list[TableRow] = []
     for row in rows:
         out.append(row)
-        base, intervention = split_variant(row.method.variant)
-        base_row = by_method.get(Method(base, row.method.model, row.method.mode))
-        if intervention != "evu" or base_row is None:
+        info = variant_info(row.method.variant)
+        base = info.baseline
+        base_row = by_method.get(Method(base, row.method.model, row.method.mode)) if base else None
+        if info.intervention != "evu" or base_row is None:
             continue
         gains = {
             c: 100 * (s.success_rate - base_row.cells[c].success_rate)
@@ -217,13 +204,13 @@ def build_comparison(runs: Sequence[Run]) -> Comparison:
         out.append(TableRow(label=f"  gain +evu vs {base}", kind="gain", method=row.method, gains=gains))
 
     notes = ["cells: success rate % (successes/finished episodes); success = task completed (score 100)"]
-    constraints = sorted({r.manifest.constrain for r in runs})
+    constraints = sorted({r.manifest.constraint_kind for r in runs})
     if len(constraints) == 1:
         notes.append(f"decoding constraint: {constraints[0]} (all runs)")
     else:
         used = sorted(
             {
-                f"{r.manifest.variant} {r.manifest.env}/{r.manifest.split}: {r.manifest.constrain}"
+                f"{r.manifest.variant} {r.manifest.env}/{r.manifest.split}: {r.manifest.constraint_kind}"
                 for r in runs
             }
         )

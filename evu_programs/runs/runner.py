@@ -1,8 +1,10 @@
-"""`run()`: a variant on a split, episodes in parallel threads, into a resumable run directory."""
+"""`run()`: a variant (or a built program) on a split, episodes in parallel threads, into a
+resumable run directory."""
 
 from __future__ import annotations
 
 import datetime
+import hashlib
 import subprocess
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -16,28 +18,21 @@ from pydantic import BaseModel, ConfigDict
 from evu_programs.envs.base import EnvSpec, Task
 from evu_programs.envs.registry import get_spec
 from evu_programs.envs.registry import tasks as load_tasks
-from evu_programs.errors import EvuError, UnknownNameError
-from evu_programs.lm.configure import configure_cache, describe_lm, is_local, make_lm
-from evu_programs.program.agent import CONSTRAINTS, MODES
+from evu_programs.errors import EvuError, MissingDataError
+from evu_programs.lm.backends import check_backend
+from evu_programs.lm.configure import configure_cache, describe_lm, make_lm
+from evu_programs.program.agent import EvuProgram
 from evu_programs.program.build import build
+from evu_programs.program.config import ProgramConfig, validated
 from evu_programs.program.variants import Variant, get_variant
-from evu_programs.records import EpisodeRecord, RunManifest
+from evu_programs.records import EpisodeRecord
+from evu_programs.runs.config import RunConfig, RunManifest
 from evu_programs.runs.episode import play_episode
-from evu_programs.runs.store import RunStore
+from evu_programs.runs.store import RunStore, load_manifest
 
 __all__ = ["run", "RunResult"]
 
-_VERSIONED = (
-    "evu-programs",
-    "dspy",
-    "litellm",
-    "pydantic",
-    "scienceworld",
-    "alfworld",
-    "textworld",
-    "virtualhome-eval",
-    "xllamacpp",
-)
+_CORE_PACKAGES = ("evu-programs", "dspy", "litellm", "pydantic", "xllamacpp")
 
 
 class RunResult(BaseModel):
@@ -54,9 +49,9 @@ class RunResult(BaseModel):
         return sum(r.error is not None for r in self.records)
 
 
-def _versions() -> dict[str, str]:
+def _versions(spec: EnvSpec) -> dict[str, str]:
     found = {}
-    for name in _VERSIONED:
+    for name in (*_CORE_PACKAGES, *spec.versioned_packages):
         try:
             found[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -75,62 +70,96 @@ def _git_revision() -> str | None:
         return None
 
 
-def _resolve_lm(
-    model: str | dspy.BaseLM | None, constrain: str | None, engine: str | None = None
-) -> tuple[dspy.BaseLM, str]:
-    if isinstance(model, dspy.BaseLM):
-        return model, constrain or "none"
-    if model is None and dspy.settings.lm is not None:
-        return dspy.settings.lm, constrain or "none"
-    model = model or "local"
-    # small local models write no usable field unless decoding is constrained (DESIGN §5)
-    lm = make_lm(model) if is_local(model) else make_lm(model, engine=engine)
-    return lm, constrain or ("actions" if is_local(model) else "none")
+def _file_hash(path: str) -> str:
+    file = Path(path)
+    if not file.is_file():
+        raise MissingDataError(f"program file not found: {file}")
+    return hashlib.sha256(file.read_bytes()).hexdigest()
+
+
+def _settings(
+    variant: str | Variant | None,
+    env: str | EnvSpec | None,
+    split: str | None,
+    program: EvuProgram | None,
+    config: RunConfig | None,
+    model: str | dspy.BaseLM | None,
+    options: dict[str, Any],
+) -> tuple[dict[str, Any], dspy.BaseLM | None]:
+    """The raw values of the run's `RunConfig`, from the arguments in order of precedence, and
+    the LM object to play with when one was given (or configured in DSPy and no model named)."""
+    values: dict[str, Any] = config.model_dump(exclude_unset=True) if config else {}
+    values.update(options)
+    if program is not None:
+        clash = sorted(k for k in options if k in ProgramConfig.model_fields)
+        if clash or variant is not None or env is not None:
+            named = ", ".join(clash + [n for n, v in (("variant", variant), ("env", env)) if v is not None])
+            raise EvuError(f"a built program carries its own {named}: pass them to build() instead")
+        values.update(program.config.program_fields())
+        values["constrain"] = program.constraint.kind  # what the program really does
+    if variant is not None:
+        values["variant"] = variant if isinstance(variant, str) else variant.name
+    if env is not None:
+        values["env"] = env if isinstance(env, str) else env.name
+    if split is not None:
+        values["split"] = split
+    lm = None
+    if isinstance(model, str):
+        values["model"] = model
+    elif model is not None:
+        lm = model
+    elif "model" not in values and dspy.settings.lm is not None:
+        lm = dspy.settings.lm
+    if lm is not None:
+        values["model"] = describe_lm(lm)[0]
+    return values, lm
 
 
 def run(
-    variant: str | Variant,
-    env: str | EnvSpec = "scienceworld",
-    split: str = "unseen",
+    variant: str | Variant | None = None,
+    env: str | EnvSpec | None = None,
+    split: str | None = None,
     *,
     out: str | Path,
+    program: EvuProgram | None = None,
+    config: RunConfig | None = None,
     model: str | dspy.BaseLM | None = None,
-    mode: str = "fused",
-    split_file: str | Path | None = None,
     tasks: Sequence[Task] | None = None,
-    limit: int | None = None,
-    max_steps: int | None = None,
-    history: int | None = None,
-    workers: int = 1,
     resume: bool = False,
-    cache_dir: str | Path | None = None,
-    adapter: str = "text",
-    constrain: str | None = None,
-    engine: str | None = None,
-    env_options: dict[str, Any] | None = None,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    **options: Any,
 ) -> RunResult:
-    """Run `variant` on `split` of `env`, writing `out/manifest.json` and `out/episodes.jsonl`.
+    """Run a variant (or a built `program`) on a split, writing `out/manifest.json` and
+    `out/episodes.jsonl`.
 
-    `model` is a LiteLLM model string, "local", a `dspy.LM`, or None for the LM configured in
-    DSPy (else the embedded local model). `resume` keeps finished episodes and redoes errored
-    ones; without it an existing non-empty run directory is refused. `constrain` defaults to
-    "actions" for the embedded model and "none" otherwise; `engine="litellm"` forces LiteLLM as
-    the transport for a model string."""
-    if workers < 1:
-        raise EvuError("workers must be at least 1")
-    spec = env if isinstance(env, EnvSpec) else get_spec(env)
-    variant = variant if isinstance(variant, Variant) else get_variant(variant)  # fail fast on a bad name
-    if mode not in MODES:
-        raise UnknownNameError("mode", mode, MODES)
-    if constrain is not None and constrain not in CONSTRAINTS:
-        raise UnknownNameError("constraint", constrain, CONSTRAINTS)
-    chosen = list(tasks) if tasks is not None else load_tasks(spec.name, split, split_file, limit)
-    if tasks is not None and limit is not None:
-        chosen = chosen[:limit]
-    if not chosen:
-        raise EvuError(f"no tasks in {spec.name} split {split!r}")
+    Settings come from `config` (a `RunConfig`), then `options` (any `RunConfig` field: mode,
+    limit, max_steps, history, workers, retries, timeout, constrain, adapter, engine, cache_dir,
+    env_options, ...), then the positional arguments. `env` may be an `EnvSpec` that is not
+    registered. `model` is a LiteLLM model string, "local", a `dspy.LM`, or None for the LM
+    configured in DSPy (else the embedded local model). `resume` keeps finished episodes and
+    redoes errored ones, and refuses a directory whose manifest has other settings; without it
+    an existing non-empty run directory is refused. `tasks` replaces the split's task list."""
+    values, lm = _settings(variant, env, split, program, config, model, options)
+    if program is not None:
+        spec, chosen = program.spec, program.variant
+    else:
+        spec = env if isinstance(env, EnvSpec) else get_spec(values.get("env", "scienceworld"))
+        chosen = variant if isinstance(variant, Variant) else get_variant(values.get("variant", "react+evu"))
+    if values.get("program"):
+        values["program_hash"] = _file_hash(values["program"])
+    cfg: RunConfig = validated(RunConfig, **values).resolved()
+    cfg.check()
+    if cfg.constraint_kind != "none":  # bad input, caught before any server starts
+        check_backend(describe_lm(lm)[0] if lm is not None else cfg.model)
+
+    chosen_tasks = list(tasks) if tasks is not None else None
+    if chosen_tasks is None:
+        chosen_tasks = load_tasks(spec, cfg.split, cfg.split_file)
+    chosen_tasks = chosen_tasks[: cfg.limit] if cfg.limit is not None else chosen_tasks
+    if not chosen_tasks:
+        raise EvuError(f"no tasks in {spec.name} split {cfg.split!r}")
+
     store = RunStore(Path(out))
     finished: list[EpisodeRecord] = []
     if store.existing():
@@ -138,55 +167,45 @@ def run(
             raise EvuError(
                 f"{store.episodes_path} already holds episodes: pass --resume or choose a new --out"
             )
+        before = load_manifest(store.out)
+        if before is not None:
+            differ = before.config().differences(cfg)
+            if differ:
+                raise EvuError(
+                    f"cannot resume {store.out}: settings differ from its manifest: {', '.join(differ)}"
+                )
         finished = [r for r in store.existing() if r.error is None]
         store.keep_only(finished)  # drops errored episodes and any torn line
     done_ids = {r.episode_id for r in finished}
-    todo = [t for t in chosen if t.id not in done_ids]
+    todo = [t for t in chosen_tasks if t.id not in done_ids]
 
-    configure_cache(cache_dir)
-    lm, constraint = _resolve_lm(model, constrain, engine)
-    program = build(
-        variant,
-        env=spec,
-        mode=mode,
-        history=history,
-        max_steps=max_steps,
-        adapter=adapter,
-        constrain=constraint,
-        env_options=env_options,
-    )
-    model_name, lm_kwargs = describe_lm(lm)
-    if constraint != "none":  # a backend that takes no grammar is bad input, caught before any episode
-        from evu_programs.prompting.grammar import constraint_kwargs
-
-        constraint_kwargs(model_name, 'root ::= "x"')
+    configure_cache(cfg.cache_dir)
+    if lm is None:
+        lm = make_lm(cfg.model, engine=cfg.engine, retries=cfg.retries, timeout=cfg.timeout)
+    owned = program is None
+    if program is None:
+        knobs = {k: v for k, v in cfg.program_fields().items() if k not in ("variant", "env", "mode")}
+        program = build(chosen, spec, cfg.mode, lm=lm, **knobs)
+        if cfg.program:
+            program.load(cfg.program)
+    served, lm_kwargs = describe_lm(lm)
     manifest = RunManifest(
+        **cfg.model_dump(),
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        env=spec.name,
-        variant=program.variant.name,
-        mode=mode,
-        split=split,
-        split_file=str(split_file) if split_file else None,
-        limit=limit,
-        max_steps=max_steps,
-        history=history,
-        model=model_name,
+        served_model=served,
         lm_kwargs=lm_kwargs,
-        adapter=adapter,
-        constrain=constraint,
-        cache_dir=str(cache_dir) if cache_dir else None,
-        generated_data=any(t.generated for t in chosen),
-        versions=_versions(),
+        generated_data=any(t.generated for t in chosen_tasks),
+        versions=_versions(spec),
         git_revision=_git_revision(),
-        n_tasks=len(chosen),
+        n_tasks=len(chosen_tasks),
     )
     store.write_manifest(manifest)
     if on_start:
-        on_start(len(chosen), len(finished))
+        on_start(len(chosen_tasks), len(finished))
     records = list(finished)
     try:
-        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="episode") as pool:
-            futures = [pool.submit(play_episode, program, task, lm, model_name) for task in todo]
+        with ThreadPoolExecutor(max_workers=cfg.workers, thread_name_prefix="episode") as pool:
+            futures = [pool.submit(play_episode, program, task, lm, cfg.model) for task in todo]
             for future in as_completed(futures):
                 record = future.result()
                 store.append(record)
@@ -194,7 +213,8 @@ def run(
                 if on_episode:
                     on_episode(record)
     finally:
-        program.close()
-    order = {t.id: i for i, t in enumerate(chosen)}
+        if owned:  # a program the caller built stays theirs to close
+            program.close()
+    order = {t.id: i for i, t in enumerate(chosen_tasks)}
     records.sort(key=lambda r: order.get(r.episode_id, len(order)))
     return RunResult(out=store.out, manifest=manifest, records=records)

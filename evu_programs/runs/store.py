@@ -12,7 +12,8 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from evu_programs.records import EpisodeRecord, RunManifest
+from evu_programs.records import EpisodeRecord
+from evu_programs.runs.config import RunManifest
 
 __all__ = ["RunStore", "read_episodes"]
 

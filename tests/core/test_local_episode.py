@@ -21,7 +21,7 @@ def local(tmp_path_factory):
 @pytest.mark.parametrize("constrain", ["none", "actions"])
 def test_two_steps_with_the_embedded_model(local, sw_spec, gold_task, constrain):
     task, _ = gold_task
-    program = evu.build("react", env=sw_spec, max_steps=2, constrain=constrain)
+    program = evu.build("react", env=sw_spec, max_steps=2, constrain=constrain, lm=local)
     with dspy.context(lm=local):
         pred = program(task=task)
     assert len(pred.trajectory) == 2

@@ -46,7 +46,7 @@ def test_run_writes_manifest_and_episodes(sw_spec, gold_task, tmp_path):
     assert (
         manifest["variant"] == "react+evu" and manifest["env"] == "scienceworld" and manifest["n_tasks"] == 1
     )
-    assert manifest["versions"]["dspy"] and manifest["schema_version"] == 1
+    assert manifest["versions"]["dspy"] and manifest["schema_version"] == 2
     lines = (out / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 1
     record = json.loads(lines[0])

@@ -13,10 +13,11 @@ import pytest
 import evu_programs as evu
 from evu_programs.errors import MissingDependencyError, UnknownNameError
 from evu_programs.lm import local
+from evu_programs.lm.backends import constraint_kwargs, is_local, local_key
 from evu_programs.lm.local_models import DEFAULT_LOCAL_MODEL, LOCAL_MODELS
 from evu_programs.program.compose import chain, context_fields, fuse
-from evu_programs.prompting.gbnf import gbnf_accepts
-from evu_programs.prompting.grammar import FieldFormat, build_gbnf, constraint_kwargs, fields_from_signature
+from evu_programs.prompting.gbnf.builder import FieldFormat, build_gbnf, fields_from_signature
+from evu_programs.prompting.gbnf.matcher import gbnf_accepts
 from evu_programs.prompting.parsing import parse_labelled
 
 ACTIONS = ["look around", "open door to kitchen"]
@@ -138,8 +139,8 @@ def test_the_server_accepts_every_generated_grammar():
 
 # -- no server needed --------------------------------------------------------------------------
 def test_local_model_convention():
-    assert local.is_local_model("openai/gemma3-270m") and local.is_local_model("openai/smollm2-135m")
-    assert not local.is_local_model("openai/gpt-4o-mini")
+    assert is_local("openai/gemma3-270m") and is_local("openai/smollm2-135m") and is_local("local")
+    assert not is_local("openai/gpt-4o-mini") and local_key("local:smollm2-135m") == "smollm2-135m"
     assert DEFAULT_LOCAL_MODEL in LOCAL_MODELS
     with pytest.raises(UnknownNameError, match="smollm2-135m"):
         local.local_lm("no-such-model")

@@ -11,16 +11,16 @@ import pytest
 
 import evu_programs as evu
 from evu_programs.errors import EvuError
+from evu_programs.lm.backends import constraint_kwargs
 from evu_programs.program.compose import chain, context_fields, fuse
-from evu_programs.prompting.gbnf import GbnfError, gbnf_accepts, gbnf_max_bytes, parse_gbnf
-from evu_programs.prompting.grammar import (
+from evu_programs.prompting.gbnf.builder import (
     FieldFormat,
     build_gbnf,
-    constraint_kwargs,
     fields_from_signature,
     gbnf_literal,
     max_completion_chars,
 )
+from evu_programs.prompting.gbnf.matcher import GbnfError, gbnf_accepts, gbnf_max_bytes, parse_gbnf
 from evu_programs.prompting.labels import field_label
 from evu_programs.prompting.parsing import parse_labelled
 

@@ -10,7 +10,8 @@ import typer
 
 from evu_programs.envs.base import Task
 from evu_programs.errors import EvuError
-from evu_programs.records import EpisodeRecord, RunManifest
+from evu_programs.records import EpisodeRecord
+from evu_programs.runs.config import RunManifest
 from evu_programs.runs.report import build_comparison, load_run, load_runs, to_markdown, write_csv
 
 

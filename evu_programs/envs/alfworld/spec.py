@@ -37,6 +37,8 @@ class AlfworldSpec(EnvSpec):
     name = "alfworld"
     description = "ALFWorld household tasks as text games (TextWorld PDDL engine, planner expert)"
     splits = tuple(SPLIT_DIRS)
+    versioned_packages = ("alfworld", "textworld")
+    cli = "evu_programs.cli.alfworld:app"
     lists_valid_actions = True
 
     def __init__(self, max_steps: int = DEFAULT_MAX_STEPS) -> None:

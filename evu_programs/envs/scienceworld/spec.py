@@ -137,6 +137,7 @@ class ScienceWorldSpec(EnvSpec):
     name = "scienceworld"
     description = "ScienceWorld 1.2 (real engine, 18 subtasks of the paper, 'easy' simplification)"
     splits = ("train", "seen", "paper-seen", "unseen")
+    versioned_packages = ("scienceworld",)
     lists_valid_actions = False
 
     def __init__(self) -> None:

@@ -29,6 +29,7 @@ class VirtualHomeSpec(EnvSpec):
         "VirtualHome programs (TrimmedTestScene1) on the evolving-graph simulator of virtualhome-eval"
     )
     splits = dataset.SPLITS
+    versioned_packages = ("virtualhome-eval",)
     lists_valid_actions = False
 
     def __init__(self, max_steps: int = DEFAULT_MAX_STEPS) -> None:

@@ -15,12 +15,9 @@ Bounds matter: small models otherwise ramble until the token limit. A line's con
 printable ASCII, starts with a non-space character and has at most `max_chars` characters;
 a block's continuation lines start with a list marker (digit, `-`, `*`); nothing may follow
 the action (the server then has to stop). Since every token writes at least one byte, the
-grammar's longest completion also bounds its tokens: `constraint_kwargs` sets `max_tokens`
-to it, so the limit never cuts the action off.
-
-`constraint_kwargs` maps a grammar to the LM keyword arguments that carry it to the backend
-behind a LiteLLM model string (llama.cpp servers, our embedded model, vLLM), and refuses
-providers that take no grammar with a one-line `EvuError`.
+grammar's longest completion also bounds its tokens: the request mapping
+(`evu_programs.lm.backends.grammar_request`) sets `max_tokens` to it, so the limit never cuts
+the action off. This module builds grammars; `matcher` checks text against them.
 """
 
 from __future__ import annotations
@@ -30,8 +27,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, get_args, get_origin
 
-from evu_programs.errors import EvuError
-from evu_programs.prompting.gbnf import gbnf_max_bytes
 from evu_programs.prompting.labels import field_label
 
 __all__ = [
@@ -42,8 +37,6 @@ __all__ = [
     "fields_from_signature",
     "max_completion_chars",
     "gbnf_literal",
-    "constraint_kwargs",
-    "grammar_backend",
 ]
 
 ACTION_FIELD = "action"
@@ -277,66 +270,3 @@ def fields_from_signature(signature: Any, *, max_chars: Mapping[str, int] | None
             FieldFormat(name, field_label(name), max_chars=limit, multiline=_is_multiline(name, annotation))
         )
     return out
-
-
-# ---------------------------------------------------------------------------------------------
-# Backend mapping
-
-Backend = Literal["llama.cpp", "vllm", "vllm-legacy"]
-_LLAMACPP_PREFIXES = ("llamafile/", "docker_model_runner/")
-_END_TOKENS = 4  # room for the end-of-sequence token after a complete match
-_JSON_SCHEMA_HINT = (
-    "; use --constrain none, or JSON-schema structured outputs through DSPy's JSONAdapter "
-    "(dspy.JSONAdapter) for providers that offer them"
-)
-
-
-def grammar_backend(model: str) -> Backend | None:
-    """Which grammar-taking backend serves a LiteLLM model string, or None when none does.
-
-    Convention for the embedded server: its `dspy.LM` has model `openai/<key>` with `<key>` a
-    name in `evu_programs.lm.local_models.LOCAL_MODELS` (e.g. `openai/gemma3-270m`). Other
-    llama.cpp servers: the `llamafile/` and `docker_model_runner/` LiteLLM providers, or any
-    model string with `backend="llama.cpp"` passed to `constraint_kwargs`."""
-    from evu_programs.lm.local_models import LOCAL_MODELS  # no heavy imports there
-
-    if model.startswith("openai/") and model.split("/", 1)[1] in LOCAL_MODELS:
-        return "llama.cpp"
-    if model.startswith(_LLAMACPP_PREFIXES):
-        return "llama.cpp"
-    if model.startswith("hosted_vllm/"):
-        return "vllm"
-    return None
-
-
-def constraint_kwargs(
-    model: str, grammar: str, *, backend: Backend | None = None, fit_max_tokens: bool = True
-) -> dict[str, Any]:
-    """LM keyword arguments carrying `grammar` to the backend behind `model` (a LiteLLM string).
-
-    - llama.cpp servers (our embedded one included): `{"extra_body": {"grammar": ...}}`;
-    - vLLM >= 0.12 (`hosted_vllm/...`): `{"extra_body": {"structured_outputs": {"grammar": ...}}}`
-      (LiteLLM forwards `extra_body` unchanged); `backend="vllm-legacy"` sends the older
-      `guided_grammar` field that vLLM < 0.12 reads instead.
-
-    With `fit_max_tokens` (default) it also sets `max_tokens` to the grammar's longest
-    completion in bytes (every token writes at least one), so the token limit can never cut
-    a completion before its action. `backend` overrides the detection, e.g. for your own
-    llama-server reached as `openai/<model>` with an `api_base`. A provider that takes no
-    grammar raises `EvuError`."""
-    chosen = backend or grammar_backend(model)
-    if chosen == "llama.cpp":
-        kwargs: dict[str, Any] = {"extra_body": {"grammar": grammar}}
-    elif chosen == "vllm":
-        kwargs = {"extra_body": {"structured_outputs": {"grammar": grammar}}}
-    elif chosen == "vllm-legacy":
-        kwargs = {"extra_body": {"guided_grammar": grammar}}
-    elif chosen is not None:
-        raise EvuError(f"unknown grammar backend {chosen!r}; valid: llama.cpp, vllm, vllm-legacy")
-    else:
-        raise EvuError(f"model {model!r} cannot take a decoding grammar (GBNF){_JSON_SCHEMA_HINT}")
-    if fit_max_tokens:
-        bound = gbnf_max_bytes(grammar)
-        if bound is not None:
-            kwargs["max_tokens"] = bound + _END_TOKENS
-    return kwargs

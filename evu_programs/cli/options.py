@@ -1,0 +1,96 @@
+"""CLI options made from a pydantic config model, so each setting is declared once (on the model).
+
+`config_options(RunConfig)` turns every field into a typer option (`--max-steps`, help from the
+field's description, the model's default shown); `env_options` becomes a repeatable
+`--env-option KEY=VALUE`. A command decorated with `takes_config(RunConfig, ...)` receives the
+options the user actually gave as one dict (`given`), never a CLI-made default, so a setting
+left out falls back to the next source (a bench config, then the model's default)."""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import json
+import types
+import typing
+from collections.abc import Callable, Iterable
+from typing import Annotated, Any
+
+import typer
+from pydantic import BaseModel
+
+from evu_programs.errors import EvuError
+
+__all__ = ["config_options", "takes_config", "parse_env_options"]
+
+_DICT_OPTION = {"env_options": "env-option"}
+
+
+def _plain(annotation: Any) -> Any:
+    """The CLI type of a field: `int | None` -> int, `dict[...]` -> list[str] (KEY=VALUE)."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        annotation = args[0]
+    if typing.get_origin(annotation) is dict or annotation is dict:
+        return list[str]
+    return annotation
+
+
+def _help(field: Any) -> str:
+    text = (field.description or "").replace("[", "\\[")  # rich markup would eat [task, variation]
+    default = field.get_default(call_default_factory=True)
+    if default not in (None, {}, [], ""):
+        text += f" (default: {default})"
+    return text
+
+
+def config_options(model: type[BaseModel], exclude: Iterable[str] = ()) -> list[inspect.Parameter]:
+    """One keyword-only typer option per field of `model`, each defaulting to None (= not given)."""
+    params = []
+    for name, field in model.model_fields.items():
+        if name in exclude:
+            continue
+        flag = "--" + _DICT_OPTION.get(name, name.replace("_", "-"))
+        option = typer.Option(flag, help=_help(field))
+        annotation = Annotated[_plain(field.annotation) | None, option]
+        params.append(
+            inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=None, annotation=annotation)
+        )
+    return params
+
+
+def parse_env_options(pairs: list[str]) -> dict[str, Any]:
+    """`["jvm_heap=256m", "goals=annotated", "n=3"]` -> a dict; values are JSON when they parse."""
+    found: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.strip():
+            raise EvuError(f"--env-option wants KEY=VALUE, got {pair!r}")
+        try:
+            found[key.strip()] = json.loads(raw)
+        except ValueError:
+            found[key.strip()] = raw
+    return found
+
+
+def takes_config(model: type[BaseModel], exclude: Iterable[str] = ()) -> Callable[[Callable], Callable]:
+    """Give a command the options of `model`; it is called with `given=` the options set."""
+    excluded = set(exclude)
+
+    def wrap(fn: Callable[..., Any]) -> Callable[..., Any]:
+        own = [p for p in inspect.signature(fn).parameters.values() if p.name != "given"]
+        fields = set(model.model_fields) - excluded
+
+        @functools.wraps(fn)
+        def command(**kwargs: Any) -> Any:
+            given = {k: v for k, v in kwargs.items() if k in fields and v is not None}
+            if "env_options" in given:
+                given["env_options"] = parse_env_options(given["env_options"])
+            return fn(**{k: v for k, v in kwargs.items() if k not in fields}, given=given)
+
+        params = own + config_options(model, excluded)
+        command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+        command.__annotations__ = {p.name: p.annotation for p in params}
+        return command
+
+    return wrap
