@@ -1,4 +1,6 @@
-"""Imports flow one way: evu_programs -> signatures; envs never import the agent."""
+"""Imports only point down the floors: signatures < envs, records < prompting < lm < program < runs
+< export/train/optimize/probing/view/testing < cli. The check reads every import statement
+(absolute, `from evu_programs import ...` and relative ones), so a back-pointing arrow fails."""
 
 from __future__ import annotations
 
@@ -7,40 +9,120 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
+#: Floor of each top-level part of the package; the package facade (`evu_programs/__init__`) is
+#: the top floor, so a module importing `from evu_programs import ...` points up.
+FLOORS: dict[str, int] = {
+    "signatures": 0,
+    "errors": 0,
+    "envs": 1,
+    "records": 1,
+    "prompting": 2,
+    "lm": 3,
+    "program": 4,
+    "runs": 5,
+    "export": 6,
+    "train": 6,
+    "optimize": 6,
+    "probing": 6,
+    "view": 6,
+    "testing": 6,
+    "cli": 7,
+    "__main__": 8,
+    "": 8,  # the facade
+}
 
-def _imports(folder: Path) -> dict[Path, set[str]]:
-    found = {}
-    for path in folder.rglob("*.py"):
-        names = set()
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                names |= {a.name for a in node.names}
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names.add(node.module)
-        found[path] = names
+
+def _part(module: str) -> str | None:
+    """Which floor a dotted module name belongs to (None: not ours)."""
+    if module == "signatures" or module.startswith("signatures."):
+        return "signatures"
+    if module == "evu_programs":
+        return ""
+    if module.startswith("evu_programs."):
+        return module.split(".")[1]
+    return None
+
+
+def _module_name(root: Path, path: Path) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def _imported(name: str, is_package: bool, node: ast.AST) -> list[str]:
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names]
+    if not isinstance(node, ast.ImportFrom):
+        return []
+    if node.level:  # relative: resolve against this module's package
+        package = name.split(".") if is_package else name.split(".")[:-1]
+        base = package[: len(package) - (node.level - 1)]
+        target = ".".join(base + ([node.module] if node.module else []))
+    else:
+        target = node.module or ""
+    if target in ("evu_programs", "signatures") or not node.module:
+        return [f"{target}.{a.name}" if target != "evu_programs" else target for a in node.names]
+    return [target]
+
+
+def floor_violations(root: Path) -> list[tuple[str, str]]:
+    """(module, imported) pairs under `root` (holding `evu_programs/` and `signatures/`) that point up."""
+    found = []
+    for folder in ("evu_programs", "signatures"):
+        for path in sorted((root / folder).rglob("*.py")):
+            name = _module_name(root, path)
+            mine = _part(name)
+            if mine is None or mine == "":
+                continue  # the facade may import everything
+            for node in ast.walk(ast.parse(path.read_text())):
+                for target in _imported(name, path.name == "__init__.py", node):
+                    theirs = _part(target)
+                    if theirs is not None and FLOORS[theirs] > FLOORS[mine]:
+                        found.append((name, target))
     return found
 
 
-def test_signatures_import_nothing_of_ours():
-    for path, names in _imports(ROOT / "signatures").items():
-        assert not any(n.startswith("evu_programs") for n in names), path
+def test_every_import_points_down():
+    assert floor_violations(ROOT) == []
 
 
-def test_envs_never_import_the_agent():
-    for path, names in _imports(ROOT / "evu_programs" / "envs").items():
-        bad = [
-            n
-            for n in names
-            if n.startswith(("evu_programs.program", "evu_programs.runs", "evu_programs.cli"))
+def test_every_part_has_a_floor():
+    parts = {p.stem if p.is_file() else p.name for p in (ROOT / "evu_programs").iterdir()}
+    parts = {p for p in parts if not p.startswith("__") or p == "__main__"}
+    assert parts <= set(FLOORS), parts - set(FLOORS)
+
+
+def test_a_back_pointing_arrow_is_caught(tmp_path):
+    envs = tmp_path / "evu_programs" / "envs"
+    envs.mkdir(parents=True)
+    (tmp_path / "evu_programs" / "__init__.py").write_text("")
+    (envs / "__init__.py").write_text("")
+    (envs / "bad.py").write_text(
+        "from evu_programs.runs.runner import run\n"
+        "from evu_programs import build\n"
+        "from ..program import agent\n"
+        "import evu_programs.cli.app\n"
+        "from evu_programs.envs.base import Task\n"  # same floor: fine
+        "from evu_programs.errors import EvuError\n"  # below: fine
+    )
+    (tmp_path / "signatures").mkdir()
+    (tmp_path / "signatures" / "__init__.py").write_text("from evu_programs.records import LMCall\n")
+    found = floor_violations(tmp_path)
+    assert sorted(found) == sorted(
+        [
+            ("evu_programs.envs.bad", "evu_programs.runs.runner"),
+            ("evu_programs.envs.bad", "evu_programs"),
+            ("evu_programs.envs.bad", "evu_programs.program"),
+            ("evu_programs.envs.bad", "evu_programs.cli.app"),
+            ("signatures", "evu_programs.records"),
         ]
-        assert not bad, (path, bad)
+    )
 
 
 def test_agent_never_imports_a_concrete_env():
-    for path, names in _imports(ROOT / "evu_programs" / "program").items():
-        concrete = [
-            n
-            for n in names
-            if n.startswith("evu_programs.envs.") and n.split(".")[2] not in ("base", "registry")
-        ]
-        assert not concrete, (path, concrete)
+    for path in (ROOT / "evu_programs" / "program").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            for target in _imported("evu_programs.program.x", False, node):
+                if target.startswith("evu_programs.envs."):
+                    assert target.split(".")[2] in ("base", "registry"), (path, target)

@@ -24,7 +24,10 @@ from evu_programs.errors import EvuError, MissingDataError, MissingDependencyErr
 
 pytestmark = [
     pytest.mark.alfworld,
-    pytest.mark.skipif(importlib.util.find_spec("alfworld") is None, reason="needs the alfworld extra"),
+    pytest.mark.skipif(
+        importlib.util.find_spec("alfworld") is None and not os.environ.get("CI"),
+        reason="needs the alfworld extra",
+    ),
 ]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -366,3 +369,9 @@ def test_agent_counts_an_invalid_action_and_goes_on(alfworld_tasks) -> None:
     assert record.invalid_actions == 1 and record.success is True
     assert record.trajectory[0].observation == "Nothing happens." and not record.trajectory[0].valid
     assert record.steps == len(plan) + 1
+
+
+def test_every_task_type_has_a_summary():
+    from evu_programs.envs.alfworld.spec import TASK_TYPE_SUMMARIES
+
+    assert set(TASK_TYPE_SUMMARIES) == set(TASK_TYPES)

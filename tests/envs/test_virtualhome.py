@@ -24,7 +24,8 @@ from evu_programs.testing.scripted import ScriptedLM, gold_responder
 pytestmark = [
     pytest.mark.virtualhome,
     pytest.mark.skipif(
-        importlib.util.find_spec("virtualhome_eval") is None, reason="needs the virtualhome extra"
+        importlib.util.find_spec("virtualhome_eval") is None and not os.environ.get("CI"),
+        reason="needs the virtualhome extra",
     ),
 ]
 

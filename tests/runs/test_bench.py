@@ -77,7 +77,6 @@ def test_unknown_variant_fails_before_running(tmp_path: Path) -> None:
 
 
 def test_tiny_grid_runs_resumes_and_reports(tmp_path: Path) -> None:
-    pytest.importorskip("scienceworld")
     from evu_programs.testing.mock_server import reply_for
     from evu_programs.testing.scripted import ScriptedLM
 

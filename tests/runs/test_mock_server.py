@@ -65,7 +65,7 @@ def test_answers_through_dspy_lm(engine: str, monkeypatch: pytest.MonkeyPatch) -
 
 
 def test_answers_the_projects_text_adapter() -> None:
-    adapter_mod = pytest.importorskip("evu_programs.prompting.adapter")
+    from evu_programs.prompting import adapter as adapter_mod
 
     class Decide(dspy.Signature):
         """Decide the next action."""

@@ -149,7 +149,6 @@ def test_print_tables_renders(grid: Path) -> None:
 
 
 def test_plot_file_written(grid: Path, tmp_path: Path) -> None:
-    pytest.importorskip("matplotlib")
     from evu_programs.runs.plots import plot_comparison
 
     out = plot_comparison(build_comparison(load_runs([grid])), tmp_path / "fig" / "report.png")

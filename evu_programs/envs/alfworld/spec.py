@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from evu_programs.envs.alfworld.env import NOTHING_HAPPENS, AlfworldEnv
-from evu_programs.envs.alfworld.layout import SPLIT_DIRS, TASK_TYPES
+from evu_programs.envs.alfworld.layout import SPLIT_DIRS
 from evu_programs.envs.alfworld.loader import DEFAULT_MAX_STEPS, load_split, load_split_file
 from evu_programs.envs.base import ActionTemplate, EnvSpec, Task
 from evu_programs.errors import EvuError
@@ -23,7 +23,6 @@ TASK_TYPE_SUMMARIES: dict[str, str] = {
     "pick_cool_then_place_in_recep": "chill an item in the fridge, then put it in place",
     "pick_two_obj_and_place": "put two items of the same kind in or on one receptacle",
 }
-assert set(TASK_TYPE_SUMMARIES) == set(TASK_TYPES)
 
 
 class AlfworldSpec(EnvSpec):
