@@ -19,10 +19,13 @@ from pydantic import BaseModel
 
 from evu_programs.envs.base import EnvSpec, Task
 from evu_programs.envs.registry import get_spec
-from evu_programs.lm.configure import is_local, make_lm
+from evu_programs.lm.configure import describe_lm
 from evu_programs.program.annotate import AnnotatingProgram
+from evu_programs.program.build import build
+from evu_programs.program.config import ProgramConfig, validated
 from evu_programs.program.variants import Variant, get_variant
 from evu_programs.records import EpisodeRecord
+from evu_programs.runs.config import RunConfig
 from evu_programs.runs.runner import run
 from evu_programs.runs.store import RunStore
 
@@ -68,64 +71,43 @@ def annotate(
     *,
     out: str | Path,
     model: str | dspy.BaseLM | None = None,
-    mode: str = "fused",
-    split_file: str | Path | None = None,
     tasks: Sequence[Task] | None = None,
-    limit: int | None = None,
-    max_steps: int | None = None,
-    history: int | None = None,
-    workers: int = 1,
     resume: bool = False,
-    cache_dir: str | Path | None = None,
-    constrain: str | None = None,
-    engine: str | None = None,
-    env_options: dict[str, Any] | None = None,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    **options: Any,
 ) -> AnnotationResult:
     """Play every task of `split` on its expert path with `variant`, the LM writing only the
     variant's other fields given the chosen action; write the run directory `out`.
 
-    An expert path plays to its end whatever the task's step limit (`max_steps` caps it). The
-    arguments are `evu.run`'s; `constrain` defaults to "actions" for the embedded model (the
-    annotation calls then use the `format` grammar of their own fields)."""
+    `options` are `evu.run`'s (any `RunConfig` field: mode, history, max_steps, constrain,
+    limit, split_file, workers, cache_dir, engine, ...). An expert path plays to its end, or
+    until the task is complete, whatever the task's step limit (`max_steps` caps it). With a
+    decoding constraint the annotation calls use the `format` grammar of their own fields."""
     spec = env if isinstance(env, EnvSpec) else get_spec(env)
     chosen = variant if isinstance(variant, Variant) else get_variant(variant)
+    run_options = {k: v for k, v in options.items() if k not in ProgramConfig.model_fields}
+    lm = model if isinstance(model, dspy.BaseLM) else None
     if model is None and dspy.settings.lm is not None:
-        model = dspy.settings.lm
-    local = model is None or (isinstance(model, str) and is_local(model))
-    lm = model if isinstance(model, dspy.BaseLM) else make_lm(model or "local", engine=engine)
-    program = AnnotatingProgram(
-        chosen,
-        spec,
-        mode=mode,
-        history=history,
-        max_steps=max_steps,
-        constrain=constrain or ("actions" if local else "none"),
-        env_options=env_options,
-    )
+        lm = dspy.settings.lm
+    served = describe_lm(lm)[0] if lm is not None else (model or "local")
+    cfg = validated(RunConfig, variant=chosen.name, env=spec.name, split=split, model=served, **options)
+    cfg = cfg.resolved()  # the constraint's default depends on the model, as in `evu run`
+    knobs = {k: v for k, v in cfg.program_fields().items() if k not in ("variant", "env", "mode")}
+    base = build(chosen, spec, cfg.mode, lm=lm if lm is not None else cfg.model, **knobs)
+    program = AnnotatingProgram.of(base)
+    base.close()
     try:
         result = run(
-            chosen,
-            spec,
-            split,
+            split=split,
             out=out,
-            model=lm,
-            mode=mode,
-            split_file=split_file,
+            program=program,
+            model=model,
             tasks=tasks,
-            limit=limit,
-            max_steps=max_steps,
-            history=history,
-            workers=workers,
             resume=resume,
-            cache_dir=cache_dir,
-            constrain=program.constrain,
-            engine=engine,
-            env_options=env_options,
             on_episode=on_episode,
             on_start=on_start,
-            program=program,
+            **run_options,
         )
     finally:
         program.close()
@@ -137,8 +119,7 @@ def annotate(
             dropped.setdefault(reason, []).append(record.episode_id)
         else:
             kept.append(record)
-    store = RunStore(result.out)
-    store.keep_only(kept)
+    RunStore(result.out).keep_only(kept)
     outcome = AnnotationResult(
         out=result.out,
         kept=kept,

@@ -15,10 +15,13 @@ import threading
 import dspy
 from dspy.utils.exceptions import AdapterParseError
 
-from evu_programs.envs.base import Task
+from evu_programs.envs.base import EnvSpec, Task
 from evu_programs.errors import EvuError
+from evu_programs.lm.constraint import NO_CONSTRAINT, Constraint
 from evu_programs.lm.meter import CallMeter, call_settings, demo_indices, grammar_hash
 from evu_programs.program.agent import EvuProgram
+from evu_programs.program.config import ProgramConfig
+from evu_programs.program.variants import Variant
 from evu_programs.prompting.labels import field_label
 from evu_programs.prompting.templates import render
 from evu_programs.records import LMCall
@@ -43,13 +46,19 @@ def annotation_signature(signature: type[dspy.Signature], sees_action: bool = Tr
 
 class AnnotatingProgram(EvuProgram):
     """Plays each task's expert path (`TextEnv.expert_actions`) to its end, whatever the task's
-    step limit; the LM writes only the variant's other fields. Takes `EvuProgram`'s arguments."""
+    step limit; the LM writes only the variant's other fields. Takes `EvuProgram`'s arguments;
+    `AnnotatingProgram.of(evu.build(...))` makes one from a built program."""
 
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
+    def __init__(
+        self,
+        variant: Variant,
+        spec: EnvSpec,
+        config: ProgramConfig | None = None,
+        constraint: Constraint = NO_CONSTRAINT,
+    ):
+        super().__init__(variant, spec, config, constraint)
         self._path = threading.local()  # the expert path of the episode this thread plays
-        config = getattr(self, "config", None)
-        strict = getattr(config, "strict_estimate", kwargs.get("strict_estimate", True))
+        strict = self.config.strict_estimate
         hidden = {s.name for s in self.variant.steps if "observation" in s.hidden_inputs}
         for name, predictor in list(self.named_predictors()):
             sees = not (self.mode == "chained" and strict and name in hidden)
@@ -57,10 +66,15 @@ class AnnotatingProgram(EvuProgram):
             if signature is not None:
                 setattr(self, f"annotate_{name}", dspy.Predict(signature))
 
+    @classmethod
+    def of(cls, program: EvuProgram) -> AnnotatingProgram:
+        """The annotating twin of a built program: same variant, env, settings and constraint
+        (learned demos and instructions are not carried over)."""
+        return cls(program.variant, program.spec, program.config, program.constraint)
+
     @property
     def _kind(self) -> str:
-        constraint = getattr(self, "constraint", None)
-        return constraint.kind if constraint is not None else self.constrain
+        return self.constraint.kind
 
     def forward(self, task: Task) -> dspy.Prediction:
         if dspy.settings.lm is None:

@@ -26,7 +26,7 @@ def test_expert_samples_are_what_the_program_would_send(variant, mode):
     chosen = evu.get_variant(variant)
     normal = evu.build(chosen, env=LIGHT_SPEC, mode=mode)
     played = play_episode(normal, task, ScriptedLM(gold_responder(expert)), "scripted/gold")
-    annotator = AnnotatingProgram(chosen, LIGHT_SPEC, mode=mode)
+    annotator = AnnotatingProgram.of(evu.build(chosen, env=LIGHT_SPEC, mode=mode))
     lm = ScriptedLM(from_prompt([]))
     annotated = play_episode(annotator, task, lm, "scripted/gold")
     normal.close(), annotator.close()
@@ -47,7 +47,7 @@ def test_expert_samples_are_what_the_program_would_send(variant, mode):
 
 def test_a_strict_estimate_does_not_see_the_chosen_action():
     task = LIGHT_SPEC.tasks("seen")[0]
-    program = AnnotatingProgram(evu.get_variant("react+evu"), LIGHT_SPEC, mode="chained")
+    program = AnnotatingProgram.of(evu.build("react+evu", env=LIGHT_SPEC, mode="chained"))
     lm = ScriptedLM(from_prompt([]))
     record = play_episode(program, task, lm, "scripted/gold")
     program.close()

@@ -10,7 +10,8 @@ import typer
 
 from evu_programs.envs.base import Task
 from evu_programs.errors import EvuError
-from evu_programs.records import EpisodeRecord, RunManifest
+from evu_programs.records import EpisodeRecord
+from evu_programs.runs.config import RunManifest
 from evu_programs.runs.report import build_comparison, load_run, load_runs, to_markdown, write_csv
 
 
@@ -148,7 +149,6 @@ def test_print_tables_renders(grid: Path) -> None:
 
 
 def test_plot_file_written(grid: Path, tmp_path: Path) -> None:
-    pytest.importorskip("matplotlib")
     from evu_programs.runs.plots import plot_comparison
 
     out = plot_comparison(build_comparison(load_runs([grid])), tmp_path / "fig" / "report.png")
