@@ -111,9 +111,11 @@ class AnnotatingProgram(EvuProgram):
         with meter.scope(name, self._kind, origin="annotation"):
             try:
                 out = annotator(**inputs, config=self._lm_kwargs(annotator, valid))
-                return {k: str(out.get(k) or "").strip() for k in signature.output_fields}
             except AdapterParseError:
                 return {k: "" for k in signature.output_fields}
+        values = {k: str(out.get(k) or "").strip() for k in signature.output_fields}
+        # a small model may copy the format block's placeholder (`<belief_state>`): not an annotation
+        return {k: "" if v == f"<{k}>" else v for k, v in values.items()}
 
     def _expert_call(self, name: str, predictor: dspy.Predict, inputs, values, valid) -> LMCall:
         """The call the program would make at this step, answered with `values`."""

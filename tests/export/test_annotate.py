@@ -163,3 +163,18 @@ def test_alfworld_generated_game_annotates_in_chained_mode(tmp_path, monkeypatch
     acts = [s for s in exported.selection.samples if s.step == "act"]
     assert [s.completion for s in acts] == [f"Action: {a}" for a in expert]
     assert exported.samples == 5 + 4 * (len(expert) - 1)  # estimate, verify, update, (plan), act
+
+
+def test_a_copied_placeholder_is_no_annotation_and_is_not_exported(tmp_path):
+    """Small models copy the format block (`Belief State: <belief_state>`); such a step counts as
+    missing its field, and its sample is dropped from the export as unparsed."""
+    task = next(t for t in LIGHT_SPEC.tasks("seen") if t.name == "stash")
+    copy_placeholders = gold_responder([], filler=lambda n: f"<{n}>" if n == "belief_state" else "ok")
+    result = evu.annotate("react+dbi", env=LIGHT_SPEC, tasks=[task], out=tmp_path / "ann",
+                          model=ScriptedLM(copy_placeholders), cache_dir=tmp_path / "cache")  # fmt: skip
+    (record,) = result.kept
+    assert all(s.parse_error == "missing: belief_state" for s in record.trajectory)
+    assert result.steps_missing_fields == record.steps
+    exported = evu.export(result.out, "messages", out=tmp_path / "sft.jsonl")
+    assert exported.samples == 0
+    assert exported.dropped == {"annotation": record.steps, "unparsed": record.steps}
