@@ -178,3 +178,30 @@ def test_a_copied_placeholder_is_no_annotation_and_is_not_exported(tmp_path):
     exported = evu.export(result.out, "messages", out=tmp_path / "sft.jsonl")
     assert exported.samples == 0
     assert exported.dropped == {"annotation": record.steps, "unparsed": record.steps}
+
+
+def test_constrained_annotation_records_both_grammars(tmp_path):
+    """Under `actions`, the annotation call carries the `format` grammar of its own fields and the
+    expert sample records the grammar the program would have sent (the valid actions spelled out)."""
+    import dspy
+
+    from evu_programs.runs.store import read_grammars
+    from evu_programs.testing.mock_server import MockServer
+
+    task = next(t for t in LIGHT_SPEC.tasks("seen") if t.name == "fetch")
+    with MockServer() as server:
+        lm = dspy.LM("openai/gemma3-270m", api_base=server.api_base, api_key="sk-mock", temperature=0.0,
+                     max_tokens=300)  # fmt: skip
+        result = evu.annotate("react+evu", env=LIGHT_SPEC, tasks=[task], out=tmp_path / "ann", model=lm,
+                              constrain="actions", cache_dir=tmp_path / "cache")  # fmt: skip
+    (record,) = result.kept
+    grammars = read_grammars(result.out)
+    for step in record.trajectory:
+        asked, expert = step.calls
+        own, program = grammars[asked.grammar], grammars[expert.grammar]
+        assert asked.origin == "annotation" and "(format)" in own.splitlines()[0]
+        assert "Action: " not in own and "Thought: " in own
+        assert expert.origin == "expert" and expert.constraint == "actions"
+        assert "(actions)" in program.splitlines()[0] and "Action: " in program
+        assert expert.lm_kwargs["extra_body"] == {"grammar": expert.grammar}
+        assert expert.model == asked.model == "openai/gemma3-270m"
