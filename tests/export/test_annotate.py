@@ -205,3 +205,18 @@ def test_constrained_annotation_records_both_grammars(tmp_path):
         assert "(actions)" in program.splitlines()[0] and "Action: " in program
         assert expert.lm_kwargs["extra_body"] == {"grammar": expert.grammar}
         assert expert.model == asked.model == "openai/gemma3-270m"
+
+
+@pytest.mark.virtualhome
+def test_virtualhome_gold_programs_annotate():
+    pytest.importorskip("virtualhome_eval")
+    import tempfile
+
+    tasks = evu.get_spec("virtualhome").tasks("train")[:2]
+    with tempfile.TemporaryDirectory() as out:
+        result = evu.annotate("react+evu", env="virtualhome", tasks=tasks, mode="chained", out=f"{out}/ann",
+                              model=ScriptedLM(from_prompt([])))  # fmt: skip
+    assert [r.episode_id for r in result.kept] == [t.id for t in tasks] and result.dropped == {}
+    for record in result.kept:
+        assert record.success and all(s.fields["belief_state"] for s in record.trajectory)
+        assert [c.origin for c in record.trajectory[0].calls].count("expert") == 5  # estimate..act
