@@ -45,8 +45,9 @@ def annotation_signature(signature: type[dspy.Signature], sees_action: bool = Tr
 
 
 class AnnotatingProgram(EvuProgram):
-    """Plays each task's expert path (`TextEnv.expert_actions`) to its end, whatever the task's
-    step limit; the LM writes only the variant's other fields. Takes `EvuProgram`'s arguments;
+    """Plays each task's expert path (`TextEnv.expert_actions`) until the task is complete or the
+    path ends, whatever the task's step limit (`max_steps` still caps it); the LM writes only the
+    variant's other fields. Takes `EvuProgram`'s arguments;
     `AnnotatingProgram.of(evu.build(...))` makes one from a built program."""
 
     def __init__(
@@ -71,10 +72,6 @@ class AnnotatingProgram(EvuProgram):
         """The annotating twin of a built program: same variant, env, settings and constraint
         (learned demos and instructions are not carried over)."""
         return cls(program.variant, program.spec, program.config, program.constraint)
-
-    @property
-    def _kind(self) -> str:
-        return self.constraint.kind
 
     def forward(self, task: Task) -> dspy.Prediction:
         if dspy.settings.lm is None:
@@ -108,7 +105,7 @@ class AnnotatingProgram(EvuProgram):
             return {}
         signature = annotator.signature
         inputs = {k: v for k, v in available.items() if k in signature.input_fields}
-        with meter.scope(name, self._kind, origin="annotation"):
+        with meter.scope(name, self.constraint.kind, origin="annotation"):
             try:
                 out = annotator(**inputs, config=self._lm_kwargs(annotator, valid))
             except AdapterParseError:
@@ -127,7 +124,7 @@ class AnnotatingProgram(EvuProgram):
             step=name,
             messages=[{"role": m.get("role", ""), "content": m.get("content", "")} for m in messages],
             completion=completion,
-            constraint=self._kind,
+            constraint=self.constraint.kind,
             model=str(getattr(lm, "model", "")),
             lm_kwargs=settings,
             grammar=grammar_hash(grammar) if grammar else None,
