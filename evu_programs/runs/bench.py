@@ -117,12 +117,20 @@ def expand(config: BenchConfig, envs: Sequence[str] | None = None, **overrides: 
     return specs
 
 
-def _write_report(run_dirs: list[Path], out: Path, title: str) -> list[Path]:
+_KIND_TEXT = {
+    "table1": "the paper's Table 1",
+    "ablation": "the paper's Fig. 6 ablation",
+    "table2": "the paper's Table 2",
+}
+
+
+def _write_report(run_dirs: list[Path], out: Path, title: str, kind: str) -> list[Path]:
     from evu_programs.runs.report import build_comparison, load_runs, to_markdown, write_csv
 
     table = build_comparison(load_runs(run_dirs))
     md = out / "report.md"
-    md.write_text(f"# {title}\n\n" + to_markdown(table), encoding="utf-8")
+    header = f"# {title}\n\nReproduces {_KIND_TEXT[kind]}.\n\n"
+    md.write_text(header + to_markdown(table), encoding="utf-8")
     written = [md, write_csv(table, out / "report.csv")]
     try:
         from evu_programs.runs.plots import plot_comparison
@@ -172,5 +180,5 @@ def run_bench(
         outcome.runs.append(run_dir)
         outcome.episode_errors += result.errors
     if outcome.runs:
-        outcome.report = _write_report(outcome.runs, out, config.title or config.name)
+        outcome.report = _write_report(outcome.runs, out, config.title or config.name, config.kind)
     return outcome

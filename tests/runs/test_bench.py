@@ -89,7 +89,8 @@ def test_tiny_grid_runs_resumes_and_reports(tmp_path: Path) -> None:
     outcome = run_bench(load_config(path), tmp_path / "out", model=lm)
     assert not outcome.failed and len(outcome.runs) == 2
     assert {p.name for p in outcome.report} >= {"report.md", "report.csv"}
-    assert "gain +evu vs react" in (tmp_path / "out" / "report.md").read_text()
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "gain +evu vs react" in report and "Reproduces the paper's Table 1." in report  # `kind` is shown
     calls = len(lm.requests)
     assert calls == 4  # 2 variants x 1 episode x 2 steps, fused
     again = run_bench(load_config(path), tmp_path / "out", model=lm)  # resumes: nothing left to do

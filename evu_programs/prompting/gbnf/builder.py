@@ -32,7 +32,6 @@ from evu_programs.prompting.labels import field_label
 __all__ = [
     "FieldFormat",
     "DEFAULT_MAX_CHARS",
-    "MULTILINE_FIELDS",
     "build_gbnf",
     "fields_from_signature",
     "max_completion_chars",
@@ -56,9 +55,6 @@ DEFAULT_MAX_CHARS: dict[str, int] = {
     "action": 80,
 }
 _FALLBACK_MAX_CHARS = 200
-# Fields written as a block rather than one line (list-typed fields are blocks too); the
-# project's plan is "a numbered sequence ... on one line", so none is listed by default.
-MULTILINE_FIELDS: frozenset[str] = frozenset()
 
 # A placeholder in an action template: an upper-case word such as OBJ, RECEP, OBJ_1, LOC.
 _PLACEHOLDER = re.compile(r"\b[A-Z][A-Z0-9]*(?:_[A-Z0-9]+)*\b")
@@ -244,8 +240,6 @@ def max_completion_chars(fields: Sequence[FieldFormat], actions: Sequence[str] |
 
 
 def _is_multiline(name: str, annotation: Any) -> bool:
-    if name in MULTILINE_FIELDS:
-        return True
     origin = get_origin(annotation)
     if origin is None:
         return annotation in (list, tuple)
@@ -259,7 +253,8 @@ def fields_from_signature(signature: Any, *, max_chars: Mapping[str, int] | None
     """The `FieldFormat`s of a `dspy.Signature` class's output fields, in order.
 
     Labels come from `field_label`; bounds from `max_chars` (per field name), else
-    `DEFAULT_MAX_CHARS`; fields in `MULTILINE_FIELDS` and list-typed fields are blocks."""
+    `DEFAULT_MAX_CHARS`; list-typed fields are blocks (the plan is "a numbered sequence ... on one
+    line", so no text field is)."""
     limits = {**DEFAULT_MAX_CHARS, **(max_chars or {})}
     out = []
     for name, field in signature.output_fields.items():
