@@ -6,13 +6,12 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, user_errors
 from evu_programs.cli.options import takes_config
 from evu_programs.program.config import validated
 from evu_programs.runs.config import RunConfig
+from evu_programs.runs.progress import ProgressDisplay
 
 __all__ = ["run_command"]
 
@@ -26,37 +25,22 @@ def run_command(
     out: Annotated[Path, typer.Option(help="run directory")] = Path("runs/latest"),
 ) -> None:
     """Run a variant on a split and write OUT/manifest.json and OUT/episodes.jsonl."""
-    from evu_programs.runs.metrics import format_summary, summarize
-    from evu_programs.runs.runner import run
-
     config = validated(RunConfig, **given)
-    console = Console(stderr=True)
-    progress = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=False,
-    )
-    bar = None
+    title = f"{config.variant} on {config.env}/{config.split}"
+    with ProgressDisplay(title) as shown:
+        shown.phase("loading the runner (DSPy, LiteLLM)...")
+        from evu_programs.runs.metrics import format_summary, summarize
+        from evu_programs.runs.runner import run
 
-    def started(total: int, already: int) -> None:
-        nonlocal bar
-        bar = progress.add_task(
-            f"{config.variant} on {config.env}/{config.split}", total=total, completed=already
+        result = run(
+            config=config,
+            out=out,
+            resume=resume,
+            on_start=shown.start,
+            on_step=shown.step,
+            on_episode=shown.episode,
+            on_phase=shown.phase,
         )
-
-    def finished(record) -> None:
-        mark = "error" if record.error else ("success" if record.success else "failure")
-        progress.console.print(
-            f"  {record.episode_id}: {mark}, score {record.score:g}, {record.steps} steps"
-            + (f" ({record.error})" if record.error else "")
-        )
-        progress.advance(bar)
-
-    with progress:
-        result = run(config=config, out=out, resume=resume, on_episode=finished, on_start=started)
     print(format_summary(summarize(result.records)))
     print(f"run directory: {result.out}")
     if result.errors:

@@ -31,7 +31,7 @@ from evu_programs.lm.local_models import DEFAULT_LOCAL_MODEL, LOCAL_MODELS, Loca
 if TYPE_CHECKING:
     import dspy
 
-__all__ = ["local_lm", "local_server_url", "shutdown_local_servers", "LOCAL_API_KEY"]
+__all__ = ["local_lm", "local_server_url", "shutdown_local_servers", "warm_prompt_cache", "LOCAL_API_KEY"]
 
 LOCAL_API_KEY = "evu-local-no-key"  # a placeholder: the embedded server checks no key
 DEFAULT_MAX_TOKENS = 256
@@ -133,6 +133,28 @@ def local_lm(name: str | None = None, **lm_kwargs: Any) -> dspy.LM:
     kwargs: dict[str, Any] = {"temperature": 0.0, "max_tokens": DEFAULT_MAX_TOKENS, "cache": True}
     kwargs.update(lm_kwargs)
     return dspy.LM(f"openai/{model.name}", api_base=f"{url}/v1", api_key=LOCAL_API_KEY, **kwargs)
+
+
+def warm_prompt_cache(lm: Any, system: str) -> bool:
+    """Have the embedded server behind `lm` process `system` once (one generated token, outside
+    DSPy's cache), so the first real request finds that prefix in llama.cpp's prompt cache.
+    Returns False when `lm` is not an embedded model or the request failed (warming is optional)."""
+    import json
+    import urllib.request
+
+    base = str(getattr(lm, "kwargs", {}).get("api_base") or "")
+    if not base.startswith("http://127.0.0.1"):
+        return False
+    body = {"messages": [{"role": "system", "content": system}, {"role": "user", "content": "."}],
+            "max_tokens": 1, "temperature": 0.0}  # fmt: skip
+    request = urllib.request.Request(
+        f"{base}/chat/completions", json.dumps(body).encode(), {"Content-Type": "application/json"}
+    )
+    try:
+        with urllib.request.urlopen(request, timeout=300) as answer:
+            return answer.status == 200
+    except OSError:
+        return False
 
 
 def shutdown_local_servers() -> None:

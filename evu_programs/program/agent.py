@@ -16,6 +16,7 @@ from evu_programs.program.compose import chain, context_fields, fuse
 from evu_programs.program.config import ProgramConfig
 from evu_programs.program.context import ContextPolicy, Turn
 from evu_programs.program.envpool import EnvPool
+from evu_programs.program.progress import StepEvent, report
 from evu_programs.program.variants import Variant
 from evu_programs.prompting.adapter import make_adapter
 from evu_programs.prompting.templates import render
@@ -142,6 +143,7 @@ class EvuProgram(dspy.Module):
                     calls=meter.take(),
                 )
             )
+            report(StepEvent(task.id, task.name, t, limit, action, last.valid, last.score, last.done))
             turns.append(Turn(t, action, last.observation, fields))
             observation = last.observation
             if last.done:
@@ -155,6 +157,12 @@ class EvuProgram(dspy.Module):
             legacy_done=bool(records) and last.done,
             trajectory=records,
         )
+
+    def first_system_message(self) -> str:
+        """The system message of an episode's first LM call: fixed for this program, so a server
+        with a prompt cache can process it before the first episode starts."""
+        _, predictor = self._calls_at(0)[0]
+        return self.adapter.format_system_message(predictor.signature)
 
     def close(self) -> None:
         """Close the envs this program started."""

@@ -8,18 +8,22 @@ import dspy
 
 from evu_programs.envs.base import Task
 from evu_programs.program.agent import EvuProgram
+from evu_programs.program.progress import StepListener, listening
 from evu_programs.records import EpisodeRecord
 from evu_programs.runs.secrets import redact
 
 __all__ = ["play_episode"]
 
 
-def play_episode(program: EvuProgram, task: Task, lm: dspy.BaseLM, model: str) -> EpisodeRecord:
-    """Play `task`; an exception becomes the record's `error` (redacted), never a crash."""
+def play_episode(
+    program: EvuProgram, task: Task, lm: dspy.BaseLM, model: str, on_step: StepListener | None = None
+) -> EpisodeRecord:
+    """Play `task`; an exception becomes the record's `error` (redacted), never a crash.
+    `on_step` receives a `StepEvent` after every env step."""
     started = time.perf_counter()
     base = dict(episode_id=task.id, task=task, variant=program.variant.name, mode=program.mode, model=model)
     try:
-        with dspy.context(lm=lm):
+        with dspy.context(lm=lm), listening(on_step):
             pred = program(task=task)
     except Exception as exc:  # recorded, the run goes on
         message = redact(f"{type(exc).__name__}: {exc}".splitlines()[0][:500])

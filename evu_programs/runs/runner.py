@@ -6,8 +6,9 @@ from __future__ import annotations
 import datetime
 import hashlib
 import subprocess
+import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -18,16 +19,19 @@ from pydantic import BaseModel, ConfigDict
 from evu_programs.envs.base import EnvSpec, Task
 from evu_programs.envs.registry import get_spec
 from evu_programs.envs.registry import tasks as load_tasks
-from evu_programs.errors import EvuError, MissingDataError
-from evu_programs.lm.backends import check_backend
+from evu_programs.errors import EvuError, MissingDataError, UnknownNameError
+from evu_programs.lm.backends import check_backend, is_local
 from evu_programs.lm.configure import configure_cache, describe_lm, make_lm
+from evu_programs.lm.local import warm_prompt_cache
 from evu_programs.program.agent import EvuProgram
 from evu_programs.program.build import build
 from evu_programs.program.config import ProgramConfig, validated
+from evu_programs.program.progress import StepListener
 from evu_programs.program.variants import Variant, get_variant
 from evu_programs.records import EpisodeRecord
 from evu_programs.runs.config import RunConfig, RunManifest
 from evu_programs.runs.episode import play_episode
+from evu_programs.runs.progress import ProgressDisplay
 from evu_programs.runs.store import RunStore, load_manifest
 
 __all__ = ["run", "RunResult"]
@@ -115,6 +119,35 @@ def _settings(
     return values, lm
 
 
+def _lm_settings(cfg: RunConfig) -> dict[str, Any]:
+    return {"engine": cfg.engine, "retries": cfg.retries, "timeout": cfg.timeout}
+
+
+def _background(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Future:
+    """`fn(*args, **kwargs)` in a daemon thread (an exit never waits for it); its future."""
+    future: Future = Future()
+
+    def work() -> None:
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # handed to whoever waits on the future
+            future.set_exception(exc)
+
+    threading.Thread(target=work, daemon=True, name=f"evu-{getattr(fn, '__name__', 'task')}").start()
+    return future
+
+
+def _both(first: Callable[..., None], second: Callable[..., None] | None) -> Callable[..., None]:
+    if second is None:
+        return first
+    return lambda *args: (first(*args), second(*args))
+
+
+def served_of(lm: dspy.BaseLM) -> str:
+    """The model string an LM object sends its calls to."""
+    return describe_lm(lm)[0]
+
+
 def run(
     variant: str | Variant | None = None,
     env: str | EnvSpec | None = None,
@@ -128,6 +161,9 @@ def run(
     resume: bool = False,
     on_episode: Callable[[EpisodeRecord], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    on_step: StepListener | None = None,
+    on_phase: Callable[[str], None] | None = None,
+    progress: bool = False,
     **options: Any,
 ) -> RunResult:
     """Run a variant (or a built `program`) on a split, writing `out/manifest.json` and
@@ -139,7 +175,23 @@ def run(
     registered. `model` is a LiteLLM model string, "local", a `dspy.LM`, or None for the LM
     configured in DSPy (else the embedded local model). `resume` keeps finished episodes and
     redoes errored ones, and refuses a directory whose manifest has other settings; without it
-    an existing non-empty run directory is refused. `tasks` replaces the split's task list."""
+    an existing non-empty run directory is refused. `tasks` replaces the split's task list.
+
+    Callbacks: `on_start(total, already_done)`, `on_step(StepEvent)` after every env step (from the
+    worker threads), `on_episode(EpisodeRecord)` as each episode is stored, `on_phase(message)` for
+    slow starts. `progress=True` shows all of them on stderr (`ProgressDisplay`)."""
+    if progress:
+        title = variant if isinstance(variant, str) else getattr(variant or program, "name", "run")
+        with ProgressDisplay(str(title or "run")) as shown:
+            callbacks = {
+                "on_episode": _both(shown.episode, on_episode),
+                "on_start": _both(shown.start, on_start),
+                "on_step": _both(shown.step, on_step),
+                "on_phase": _both(shown.phase, on_phase),
+            }
+            return run(variant, env, split, out=out, program=program, config=config, model=model,
+                       tasks=tasks, resume=resume, **callbacks, **options)  # fmt: skip
+    phase = on_phase or (lambda message: None)
     values, lm = _settings(variant, env, split, program, config, model, options)
     if program is not None:
         spec, chosen = program.spec, program.variant
@@ -153,13 +205,8 @@ def run(
     if cfg.constraint_kind != "none":  # bad input, caught before any server starts
         check_backend(describe_lm(lm)[0] if lm is not None else cfg.model)
 
-    chosen_tasks = list(tasks) if tasks is not None else None
-    if chosen_tasks is None:
-        chosen_tasks = load_tasks(spec, cfg.split, cfg.split_file)
-    chosen_tasks = chosen_tasks[: cfg.limit] if cfg.limit is not None else chosen_tasks
-    if not chosen_tasks:
-        raise EvuError(f"no tasks in {spec.name} split {cfg.split!r}")
-
+    if tasks is None and cfg.split_file is None and cfg.split not in spec.splits:  # before any start
+        raise UnknownNameError(f"{spec.name} split", cfg.split, spec.splits)
     store = RunStore(Path(out))
     finished: list[EpisodeRecord] = []
     if store.existing():
@@ -176,18 +223,34 @@ def run(
                 )
         finished = [r for r in store.existing() if r.error is None]
         store.keep_only(finished)  # drops errored episodes and any torn line
+    configure_cache(cfg.cache_dir)
+    starting = None
+    if lm is None and is_local(cfg.model):  # load the weights while the tasks load
+        phase(f"starting the embedded model {cfg.model} (weights load and server start)...")
+        starting = ThreadPoolExecutor(1, thread_name_prefix="evu-model").submit(
+            make_lm, cfg.model, **_lm_settings(cfg)
+        )
+    if tasks is None:
+        phase(f"loading {spec.name} tasks ({cfg.split_file or cfg.split})...")
+    chosen_tasks = list(tasks) if tasks is not None else load_tasks(spec, cfg.split, cfg.split_file)
+    chosen_tasks = chosen_tasks[: cfg.limit] if cfg.limit is not None else chosen_tasks
+    if not chosen_tasks:
+        raise EvuError(f"no tasks in {spec.name} split {cfg.split!r}")
     done_ids = {r.episode_id for r in finished}
     todo = [t for t in chosen_tasks if t.id not in done_ids]
-
-    configure_cache(cfg.cache_dir)
     if lm is None:
-        lm = make_lm(cfg.model, engine=cfg.engine, retries=cfg.retries, timeout=cfg.timeout)
+        lm = starting.result() if starting else make_lm(cfg.model, **_lm_settings(cfg))
     owned = program is None
     if program is None:
         knobs = {k: v for k, v in cfg.program_fields().items() if k not in ("variant", "env", "mode")}
         program = build(chosen, spec, cfg.mode, lm=lm, **knobs)
         if cfg.program:
             program.load(cfg.program)
+    if is_local(served_of(lm)) and todo:  # the fixed prefix reaches the prompt cache while envs start
+        phase("warming the embedded model's prompt cache with the instructions...")
+        ThreadPoolExecutor(1, thread_name_prefix="evu-warm").submit(
+            warm_prompt_cache, lm, program.first_system_message()
+        )
     served, lm_kwargs = describe_lm(lm)
     manifest = RunManifest(
         **cfg.model_dump(),
@@ -205,7 +268,7 @@ def run(
     records = list(finished)
     try:
         with ThreadPoolExecutor(max_workers=cfg.workers, thread_name_prefix="episode") as pool:
-            futures = [pool.submit(play_episode, program, task, lm, cfg.model) for task in todo]
+            futures = [pool.submit(play_episode, program, task, lm, cfg.model, on_step) for task in todo]
             for future in as_completed(futures):
                 record = future.result()
                 store.append(record)
