@@ -25,8 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def one_round(max_steps: int) -> dict[str, float | list[float]]:
     with tempfile.TemporaryDirectory() as tmp:
-        command = [sys.executable, "-m", "evu_programs", "run", "--env", "scienceworld", "--variant", "react+evu",
-                   "--split", "unseen", "--limit", "1", "--max-steps", str(max_steps), "--out", f"{tmp}/run",
+        command = [sys.executable, "-m", "evu_programs", "run", "--env", "scienceworld",
+                   "--variant", "react+evu", "--split", "unseen", "--limit", "1",
+                   "--max-steps", str(max_steps), "--out", f"{tmp}/run",
                    "--cache-dir", f"{tmp}/cache"]  # fmt: skip
         started = time.perf_counter()
         proc = subprocess.Popen(command, cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
