@@ -52,7 +52,7 @@ class ProgressDisplay:
         self._progress.__exit__(*exc)
 
     def phase(self, message: str) -> None:
-        self.console.print(escape(phase_line(message)))
+        self.console.print(escape(phase_line(message)), soft_wrap=True)
 
     def start(self, total: int, already: int) -> None:
         title = f"{escape(self.title)} (episodes)"
@@ -63,7 +63,7 @@ class ProgressDisplay:
         action = event.action or "(no action read)"
         text = escape(f"  {event.task}: step {event.t + 1}/{event.limit} {action[:50]} [{mark}]")
         if not self.console.is_terminal:  # no live display in a pipe or a log: one line per step
-            self.console.print(text)
+            self.console.print(text, soft_wrap=True)
             return
         with self._lock:
             line = self._lines.get(event.episode_id)
@@ -81,7 +81,8 @@ class ProgressDisplay:
             escape(
                 f"  {record.episode_id}: {mark}, score {record.score:g}, {record.steps} steps"
                 + (f" ({record.error})" if record.error else "")
-            )
+            ),
+            soft_wrap=True,
         )
         if self._bar is not None:
             self._progress.advance(self._bar)
