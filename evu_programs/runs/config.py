@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
+from evu_programs.errors import UnknownNameError
 from evu_programs.lm.backends import local_key
 from evu_programs.program.config import PathText, ProgramConfig
 
@@ -19,7 +20,7 @@ __all__ = ["RunConfig", "RunManifest", "OPERATIONAL", "SCHEMA_VERSION"]
 
 SCHEMA_VERSION = 2
 #: Settings a resumed run may change.
-OPERATIONAL = frozenset({"workers", "retries", "timeout", "cache_dir"})
+OPERATIONAL = frozenset({"workers", "retries", "timeout", "cache_dir", "backend", "ray_address"})
 
 
 class RunConfig(ProgramConfig):
@@ -37,11 +38,23 @@ class RunConfig(ProgramConfig):
     )
     program_hash: str | None = Field(default=None, description="sha256 of the program file")
     workers: int = Field(default=1, ge=1, description="episodes played in parallel")
+    backend: str = Field(default="threads", description="threads (this process) or ray (actors on a cluster)")
+    ray_address: str | None = Field(
+        default=None,
+        description="with --backend ray: auto or HOST:PORT of a cluster (default: a new local one)",
+    )
     retries: int = Field(default=3, ge=0, description="LM call retries (DSPy/LiteLLM's own)")
     timeout: float | None = Field(default=None, gt=0, description="seconds before an LM call is abandoned")
     cache_dir: PathText | None = Field(
         default=None, description="DSPy disk cache (default: EVU_CACHE_DIR or ~/.cache)"
     )
+
+    @field_validator("backend")
+    @classmethod
+    def _backend(cls, value: str) -> str:
+        if value not in ("threads", "ray"):
+            raise UnknownNameError("backend", value, ("threads", "ray"))
+        return value
 
     def resolved(self) -> RunConfig:
         """This config with its defaults decided: the embedded model named in full
@@ -76,6 +89,7 @@ class RunManifest(RunConfig):
     versions: dict[str, str] = Field(default_factory=dict)
     git_revision: str | None = None
     n_tasks: int = 0
+    cluster: dict[str, Any] = Field(default_factory=dict, description="Ray backend: nodes and CPUs")
 
     @model_validator(mode="before")
     @classmethod

@@ -8,7 +8,7 @@ import hashlib
 import subprocess
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor, as_completed
+from concurrent.futures import Future
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,7 @@ from evu_programs.program.progress import StepListener
 from evu_programs.program.variants import Variant, get_variant
 from evu_programs.records import EpisodeRecord
 from evu_programs.runs.config import RunConfig, RunManifest
-from evu_programs.runs.episode import play_episode
+from evu_programs.runs.executors import thread_episodes
 from evu_programs.runs.progress import ProgressDisplay
 from evu_programs.runs.store import RunStore, load_manifest
 
@@ -193,6 +193,7 @@ def run(
                        tasks=tasks, resume=resume, **callbacks, **options)  # fmt: skip
     phase = on_phase or (lambda message: None)
     values, lm = _settings(variant, env, split, program, config, model, options)
+    given_lm = lm is not None
     if program is not None:
         spec, chosen = program.spec, program.variant
     else:
@@ -227,9 +228,7 @@ def run(
     starting = None
     if lm is None and is_local(cfg.model):  # load the weights while the tasks load
         phase(f"starting the embedded model {cfg.model} (weights load and server start)...")
-        starting = ThreadPoolExecutor(1, thread_name_prefix="evu-model").submit(
-            make_lm, cfg.model, **_lm_settings(cfg)
-        )
+        starting = _background(make_lm, cfg.model, **_lm_settings(cfg))
     if tasks is None:
         phase(f"loading {spec.name} tasks ({cfg.split_file or cfg.split})...")
     chosen_tasks = list(tasks) if tasks is not None else load_tasks(spec, cfg.split, cfg.split_file)
@@ -248,9 +247,7 @@ def run(
             program.load(cfg.program)
     if is_local(served_of(lm)) and todo:  # the fixed prefix reaches the prompt cache while envs start
         phase("warming the embedded model's prompt cache with the instructions...")
-        ThreadPoolExecutor(1, thread_name_prefix="evu-warm").submit(
-            warm_prompt_cache, lm, program.first_system_message()
-        )
+        _background(warm_prompt_cache, lm, program.first_system_message())
     served, lm_kwargs = describe_lm(lm)
     manifest = RunManifest(
         **cfg.model_dump(),
@@ -262,22 +259,36 @@ def run(
         git_revision=_git_revision(),
         n_tasks=len(chosen_tasks),
     )
+    stop_cluster = False
+    if cfg.backend == "ray":
+        from evu_programs.runs import ray_backend
+
+        phase(f"connecting to Ray ({cfg.ray_address or 'a new local cluster'})...")
+        stop_cluster = ray_backend.connect(cfg.ray_address)
+        manifest = manifest.model_copy(update={"cluster": ray_backend.cluster_facts()})
+        settings = {"cache_dir": cfg.cache_dir, **_lm_settings(cfg)}
+        ship = given_lm or is_local(cfg.model)
+        played = ray_backend.ray_episodes(program, todo, lm, model=cfg.model, workers=cfg.workers,
+                                          ship_lm=ship, lm_settings=settings)  # fmt: skip
+    else:
+        played = thread_episodes(program, todo, lm, cfg.model, cfg.workers, on_step)
     store.write_manifest(manifest)
     if on_start:
         on_start(len(chosen_tasks), len(finished))
     records = list(finished)
     try:
-        with ThreadPoolExecutor(max_workers=cfg.workers, thread_name_prefix="episode") as pool:
-            futures = [pool.submit(play_episode, program, task, lm, cfg.model, on_step) for task in todo]
-            for future in as_completed(futures):
-                record = future.result()
-                store.append(record)
-                records.append(record)
-                if on_episode:
-                    on_episode(record)
+        for record in played:
+            store.append(record)
+            records.append(record)
+            if on_episode:
+                on_episode(record)
     finally:
         if owned:  # a program the caller built stays theirs to close
             program.close()
+        if stop_cluster:
+            import ray
+
+            ray.shutdown()
     order = {t.id: i for i, t in enumerate(chosen_tasks)}
     records.sort(key=lambda r: order.get(r.episode_id, len(order)))
     return RunResult(out=store.out, manifest=manifest, records=records)

@@ -29,26 +29,41 @@ def requested_fields(messages: list[dict[str, Any]]) -> list[str]:
     return [m.group(2) for line in block.splitlines() if (m := _FIELD_LINE.match(line.strip()))]
 
 
+class _GoldReplay:
+    """The responder `gold_responder` returns: a queue of actions behind a lock (picklable, so a
+    scripted LM can travel to another process, e.g. a Ray actor, with the queue as it stands)."""
+
+    def __init__(self, actions: Sequence[str], filler: Callable[[str], str] | None):
+        self.queue = list(actions)
+        self.filler = filler
+        self.lock = threading.Lock()
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"queue": list(self.queue), "filler": self.filler}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(state["queue"], state["filler"])
+
+    def _fill(self, name: str) -> str:
+        return self.filler(name) if self.filler else f"my {name.replace('_', ' ')} for this turn"
+
+    def __call__(self, messages: list[dict[str, Any]]) -> str:
+        lines = []
+        for name in requested_fields(messages):
+            if name == "action":
+                with self.lock:
+                    value = self.queue.pop(0) if self.queue else "look around"
+            else:
+                value = self._fill(name)
+            lines.append(f"{field_label(name)}: {value}")
+        return "\n".join(lines)
+
+
 def gold_responder(actions: Sequence[str], filler: Callable[[str], str] | None = None) -> Responder:
     """Answers every requested field with filler text and the Action field with the next action.
 
     Thread-safe; once the actions run out it answers 'look around'."""
-    queue = list(actions)
-    lock = threading.Lock()
-    filler = filler or (lambda name: f"my {name.replace('_', ' ')} for this turn")
-
-    def respond(messages: list[dict[str, Any]]) -> str:
-        lines = []
-        for name in requested_fields(messages):
-            if name == "action":
-                with lock:
-                    value = queue.pop(0) if queue else "look around"
-            else:
-                value = filler(name)
-            lines.append(f"{field_label(name)}: {value}")
-        return "\n".join(lines)
-
-    return respond
+    return _GoldReplay(actions, filler)
 
 
 class _ScriptedEngine:
@@ -100,3 +115,7 @@ class ScriptedLM(dspy.LM):
         self.requests: list[list[dict[str, Any]]] = []
         self._lock = threading.Lock()
         super().__init__(model, engine=_ScriptedEngine(self), cache=False, temperature=0.0, max_tokens=512)
+
+    def __reduce__(self) -> tuple:
+        """Pickled as its responder and model name (locks and engine are made anew)."""
+        return (type(self), (self.responder, self.model))

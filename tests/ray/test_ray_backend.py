@@ -1,0 +1,136 @@
+"""Episodes on a local Ray cluster (started by the tests, 2 CPUs) give the run directory threads give."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import evu_programs as evu
+from evu_programs.testing.lightenv import LIGHT_SPEC
+from evu_programs.testing.mock_server import MockServer, reply_for
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
+
+ray = pytest.importorskip("ray") if not os.environ.get("CI") else __import__("ray")
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ray")
+    os.environ["RAY_TMPDIR"] = str(tmp)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=str(tmp))
+    yield
+    ray.shutdown()
+
+
+def _view(records):
+    return [
+        (r.episode_id, r.success, r.score, [(s.action, s.valid, s.fields) for s in r.trajectory])
+        for r in records
+    ]
+
+
+def test_light_env_records_equal_under_threads_and_ray(cluster, tmp_path):
+    common = dict(env=LIGHT_SPEC, split="seen", limit=6, workers=3, cache_dir=tmp_path / "cache")
+    threads = evu.run("react+evu", out=tmp_path / "t", model=ScriptedLM(reply_for), **common)
+    on_ray = evu.run("react+evu", out=tmp_path / "r", model=ScriptedLM(reply_for), backend="ray", **common)
+    assert _view(threads.records) == _view(on_ray.records)
+    assert all(r.success for r in on_ray.records)
+    manifest = json.loads((tmp_path / "r" / "manifest.json").read_text())
+    assert (
+        manifest["backend"] == "ray"
+        and manifest["cluster"]["nodes"] == 1
+        and manifest["cluster"]["cpus"] == 2
+    )
+
+
+def test_scienceworld_gold_episodes_equal_under_threads_and_ray(cluster, sw_spec, tmp_path):
+    tasks = [t for t in evu.tasks("scienceworld", split="unseen") if t.name == "find-plant"][:2]
+    from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv
+
+    engine = ScienceWorldTextEnv()
+    gold = [a for t in tasks for a in engine.expert_actions(t)]
+    engine.close()
+    common = dict(env="scienceworld", tasks=tasks, workers=1, cache_dir=tmp_path / "cache")
+    threads = evu.run("react+evu", out=tmp_path / "t", model=ScriptedLM(gold_responder(gold)), **common)
+    on_ray = evu.run(
+        "react+evu", out=tmp_path / "r", model=ScriptedLM(gold_responder(gold)), backend="ray", **common
+    )
+    assert [r.success for r in threads.records] == [True, True]
+    assert _view(threads.records) == _view(on_ray.records)
+
+
+def _kill_once(marker: Path):
+    """A responder that kills its own process on the first call anywhere (marker file), then plays on."""
+
+    def respond(messages):
+        if not marker.exists():
+            marker.write_text(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+        return reply_for(messages)
+
+    return respond
+
+
+def test_an_actor_killed_mid_episode_is_retried_once(cluster, tmp_path):
+    marker = tmp_path / "killed"
+    result = evu.run("react", env=LIGHT_SPEC, split="seen", limit=3, workers=2, out=tmp_path / "r",
+                     model=ScriptedLM(_kill_once(marker)), backend="ray")  # fmt: skip
+    assert marker.exists() and int(marker.read_text()) != os.getpid()  # an actor died, not the driver
+    ids = [
+        json.loads(line)["episode_id"]
+        for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()
+    ]
+    assert sorted(ids) == sorted(set(ids)) and len(ids) == 3
+    assert all(r.error is None and r.success for r in result.records)
+
+
+_DRIVER = """
+import sys, dspy, evu_programs as evu
+from evu_programs.testing.lightenv import LIGHT_SPEC
+lm = dspy.LM("openai/mock", api_base=sys.argv[1], api_key="mock", temperature=0.0, cache=False)
+evu.run("react", env=LIGHT_SPEC, split="seen", limit=8, workers=2, out=sys.argv[2], model=lm, backend="ray",
+        resume=len(sys.argv) > 3)
+"""
+
+
+def test_driver_killed_then_resumed_under_ray(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "RAY_TMPDIR": str(tmp_path / "raytmp")}
+    with MockServer(latency=0.3, process=True) as server:
+        proc = subprocess.Popen([sys.executable, "-c", _DRIVER, server.api_base, str(out)], env=env, cwd=REPO)
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            lines = (
+                (out / "episodes.jsonl").read_text().splitlines() if (out / "episodes.jsonl").exists() else []
+            )
+            if len(lines) >= 2:
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        subprocess.run(["ray", "stop", "--force"], capture_output=True, env=env)  # the cluster it started
+        done = subprocess.run([sys.executable, "-c", _DRIVER, server.api_base, str(out), "resume"], env=env,
+                              cwd=REPO, timeout=300)  # fmt: skip
+    assert done.returncode == 0
+    ids = [json.loads(line)["episode_id"] for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert len(ids) == len(set(ids)) == 8
+
+
+def test_bad_address_is_one_line_exit_2(tmp_path):
+    done = subprocess.run(
+        [sys.executable, "-m", "evu_programs", "run", "--backend", "ray", "--ray-address", "127.0.0.1:1",
+         "--model", "openai/gpt-4o-mini", "--limit", "1", "--out", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=300, cwd=REPO, env={**os.environ, "OPENAI_API_KEY": "sk-x"},
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    errors = [ln for ln in done.stderr.splitlines() if ln.startswith("evu: error")]
+    assert len(errors) == 1 and "cannot reach the Ray cluster at 127.0.0.1:1" in errors[0]
+    assert "Traceback" not in done.stderr
