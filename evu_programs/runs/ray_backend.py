@@ -16,6 +16,7 @@ finished episode."""
 from __future__ import annotations
 
 import os
+import socket
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -29,7 +30,7 @@ from evu_programs.program.agent import EvuProgram
 from evu_programs.program.variants import Variant, get_variant, variants
 from evu_programs.records import EpisodeRecord
 
-__all__ = ["connect", "ray_episodes", "cluster_facts"]
+__all__ = ["check_address", "connect", "ray_episodes", "cluster_facts"]
 
 
 def _ray() -> Any:
@@ -38,6 +39,21 @@ def _ray() -> Any:
     except ImportError as exc:
         raise MissingDependencyError('the Ray backend needs ray: pip install -e ".[ray]"') from exc
     return ray
+
+
+def check_address(address: str | None) -> None:
+    """Fail fast (one line) on a HOST:PORT where no Ray head answers; Ray itself would retry for
+    minutes. `auto` and None are left to `connect`."""
+    _ray()
+    if not address or address == "auto" or address.startswith("ray://"):
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise EvuError(f"--ray-address must be auto or HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=5).close()
+    except OSError as exc:
+        raise EvuError(f"cannot reach the Ray cluster at {address}: {exc.strerror or exc}") from None
 
 
 def connect(address: str | None) -> bool:
@@ -52,7 +68,7 @@ def connect(address: str | None) -> bool:
             ray.init(address=address, **options)
         else:
             ray.init(num_cpus=os.cpu_count() or 1, **options)
-    except (ConnectionError, ValueError, RuntimeError) as exc:
+    except (ConnectionError, ValueError, RuntimeError, OSError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise EvuError(
             f"cannot reach the Ray cluster at {address or 'a new local cluster'}: {first}"

@@ -203,6 +203,10 @@ def run(
         values["program_hash"] = _file_hash(values["program"])
     cfg: RunConfig = validated(RunConfig, **values).resolved()
     cfg.check()
+    if cfg.backend == "ray":
+        from evu_programs.runs import ray_backend
+
+        ray_backend.check_address(cfg.ray_address)
     if cfg.constraint_kind != "none":  # bad input, caught before any server starts
         check_backend(describe_lm(lm)[0] if lm is not None else cfg.model)
 
@@ -261,8 +265,6 @@ def run(
     )
     stop_cluster = False
     if cfg.backend == "ray":
-        from evu_programs.runs import ray_backend
-
         phase(f"connecting to Ray ({cfg.ray_address or 'a new local cluster'})...")
         stop_cluster = ray_backend.connect(cfg.ray_address)
         manifest = manifest.model_copy(update={"cluster": ray_backend.cluster_facts()})

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,12 +24,13 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("ray")
-    os.environ["RAY_TMPDIR"] = str(tmp)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=str(tmp))
+def cluster():
+    tmp = tempfile.mkdtemp(prefix="evuray", dir="/tmp")  # Ray's socket paths must stay under 108 bytes
+    os.environ["RAY_TMPDIR"] = tmp
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _temp_dir=tmp)
     yield
     ray.shutdown()
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _view(records):
@@ -103,7 +106,8 @@ evu.run("react", env=LIGHT_SPEC, split="seen", limit=8, workers=2, out=sys.argv[
 
 def test_driver_killed_then_resumed_under_ray(tmp_path):
     out = tmp_path / "run"
-    env = {**os.environ, "RAY_TMPDIR": str(tmp_path / "raytmp")}
+    short = tempfile.mkdtemp(prefix="evuray", dir="/tmp")  # Ray's socket paths must stay under 108 bytes
+    env = {**os.environ, "RAY_TMPDIR": short}
     with MockServer(latency=0.3, process=True) as server:
         proc = subprocess.Popen([sys.executable, "-c", _DRIVER, server.api_base, str(out)], env=env, cwd=REPO)
         deadline = time.time() + 240
@@ -122,6 +126,7 @@ def test_driver_killed_then_resumed_under_ray(tmp_path):
     assert done.returncode == 0
     ids = [json.loads(line)["episode_id"] for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert len(ids) == len(set(ids)) == 8
+    shutil.rmtree(short, ignore_errors=True)
 
 
 def test_bad_address_is_one_line_exit_2(tmp_path):
