@@ -139,3 +139,20 @@ def test_bad_address_is_one_line_exit_2(tmp_path):
     errors = [ln for ln in done.stderr.splitlines() if ln.startswith("evu: error")]
     assert len(errors) == 1 and "cannot reach the Ray cluster at 127.0.0.1:1" in errors[0]
     assert "Traceback" not in done.stderr
+
+
+def test_actors_on_one_node_share_the_disk_cache(cluster, tmp_path):
+    """A second run into a new directory with the same cache makes no provider call from any actor."""
+    import dspy
+
+    common = dict(
+        env=LIGHT_SPEC, split="seen", limit=4, workers=2, cache_dir=tmp_path / "cache", backend="ray"
+    )
+    with MockServer(latency=0.0) as server:
+        lm = dspy.LM("openai/mock", api_base=server.api_base, api_key="mock", temperature=0.0, cache=True)
+        first = evu.run("react", out=tmp_path / "a", model=lm, **common)
+        asked = server.requests()
+        second = evu.run("react", out=tmp_path / "b", model=lm, **common)
+        assert asked > 0 and server.requests() == asked
+    assert _view(first.records) == _view(second.records)
+    assert all(c.cached for r in second.records for s in r.trajectory for c in s.calls)
