@@ -1,0 +1,27 @@
+"""`evu view RUN_DIR... --out report.html`: one self-contained HTML page to read the runs in a browser."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from evu_programs.cli.errors import user_errors
+from evu_programs.view import write_report
+
+__all__ = ["view"]
+
+
+@user_errors
+def view(
+    run_dirs: Annotated[
+        list[Path], typer.Argument(help="Run directories, or folders of them (e.g. an `evu bench` output).")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write.")] = Path("report.html"),
+    title: Annotated[str | None, typer.Option("--title", help="Page title (default: the run names).")] = None,
+) -> None:
+    """Write a static trajectory viewer: run summaries, the episode list, step timelines, side by side."""
+    path = write_report(run_dirs, out, title)
+    size = path.stat().st_size / 1e6
+    typer.echo(f"wrote {path} ({size:.1f} MB); open {path.resolve().as_uri()} in a browser", err=True)
