@@ -1,0 +1,199 @@
+"""The viewer page as a person sees it in a real headless Chromium."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from conftest import BREAKOUT, DETOUR, DIVERGE_AT, IMG, PAYLOAD, SURPRISES, keep_shot
+from PIL import Image
+
+from evu_programs.runs.report import load_runs
+from evu_programs.testing.browser import file_url
+from evu_programs.view import write_report
+
+
+@pytest.fixture(scope="module")
+def page(real_runs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("page") / "report.html"
+    return write_report([real_runs["react"], real_runs["react+evu"]], out)
+
+
+@pytest.fixture(scope="module")
+def runs(real_runs):
+    return load_runs([real_runs["react"], real_runs["react+evu"]])
+
+
+def visible_rows(dom):
+    return dom.find("table", id="episode-table").find_all("tr", cls="episode")
+
+
+def test_overview_lists_runs_and_episodes(page, runs, load):
+    dom = load(page)
+    assert "hidden" in dom.find("section", id="detail").attrs  # no episode open yet
+    cards = dom.find_all("article", cls="run")
+    assert [c.find("h2").text() for c in cards] == ["react", "react+evu"]
+    assert "2/2 = 100.0%" in cards[1].find("td", cls="success-rate").text()
+    assert "95% CI 34.2–100.0%" in cards[1].text()  # the Wilson interval of 2/2
+    assert "tokens / task" in cards[0].text() and "grounding" in cards[0].text()
+    react_grounding = runs[0].records[0].grounding_rate
+    assert react_grounding < 1 and "1 invalid actions" in cards[0].text()
+    rows = visible_rows(dom)
+    assert len(rows) == 4
+    cells = [[td.text() for td in row.find_all("td")] for row in rows]
+    assert {c[1] for c in cells} == {"find-plant"} and {c[4] for c in cells} == {"success"}
+    steps = {(c[0], c[3]): int(c[6]) for c in cells}
+    first, second = (r.task.variation for r in runs[0].records)
+    assert steps[("react", str(first))] == steps[("react+evu", str(first))] + len(DETOUR)
+    assert [c[9] for c in cells if c[0] == "react+evu"] == [str(len(SURPRISES))] * 2  # contradictions
+    assert [c[10] for c in cells if c[0] == "react+evu"] == ["1", "1"]  # stale beliefs
+    assert dom.find_all("article", cls="step") == []  # episode bodies are rendered only when opened
+    compare = dom.find("table", id="alignment-table").find_all("tr", cls="alignment")
+    assert [row.find_all("td")[-1].text() for row in compare] == [f"step {DIVERGE_AT + 1}", "none"]
+
+
+def test_episode_timeline_shows_fields_highlights_and_calls(page, runs, load):
+    record = runs[1].records[0]
+    dom = load(page, "ep=1.0")
+    assert dom.find("main", id="overview").attrs.get("hidden") is not None
+    steps = dom.find_all("article", cls="step")
+    assert len(steps) == record.steps
+    for article, step in zip(steps, record.trajectory, strict=True):
+        assert article.find("code", cls="action").text() == step.action
+        assert article.find("pre", cls="observation").text() == step.observation
+        assert article.find("dd", cls="field-expectation").text() == step.fields["expectation"]
+        assert article.find("dd", cls="field-thought").text() == f"thought at turn {step.t}"
+        call = article.find("details", cls="call")
+        assert "open" not in call.attrs  # collapsed: one click away
+        prompt = [p.text() for p in call.find_all("pre", cls="message")]
+        assert prompt == [m["content"] for m in step.calls[0].messages]  # the exact prompt
+        assert call.find("pre", cls="completion").text() == step.calls[0].completion
+    for t, kind in SURPRISES.items():
+        article = steps[t]
+        assert {"contradicted"} <= article.classes and ("stale" in article.classes) == (kind == "stale")
+        assert "contradicted" in article.find("dd", cls="field-verification").classes
+        belief = article.find("dd", cls="field-belief_state")
+        assert kind in belief.classes
+        assert article.find("span", cls=kind).text() == (
+            "belief unchanged" if kind == "stale" else "belief changed"
+        )
+    quiet = [a for i, a in enumerate(steps) if i not in SURPRISES]
+    assert not any("contradicted" in a.classes for a in quiet)
+    scores = [s.score for s in record.trajectory]
+    changed = [
+        i for i, (now, before) in enumerate(zip(scores, [0.0, *scores[:-1]], strict=True)) if now != before
+    ]
+    assert [i for i, a in enumerate(steps) if a.find_all("span", cls="delta")] == changed
+
+
+def test_invalid_action_is_marked(page, runs, load):
+    dom = load(page, "ep=0.0")
+    steps = dom.find_all("article", cls="step")
+    invalid = [a for a in steps if "invalid" in a.classes]
+    assert [a.find("code", cls="action").text() for a in invalid] == [DETOUR[1]]
+    assert invalid[0].find("span", cls="invalid").text() == "invalid"
+    assert runs[0].records[0].trajectory[DIVERGE_AT + 1].valid is False
+
+
+def test_side_by_side_aligns_steps_and_marks_divergence(page, runs, load, chromium, shots):
+    dom = load(page, "cmp=0")
+    table = dom.find("table", cls="sbs")
+    heads = [th.find("a").text() for th in table.find_all("th", cls="run-head")]
+    assert heads == ["react", "react+evu"]
+    rows = table.find_all("tr", cls="aligned-step")
+    react, evu_ = runs[0].records[0], runs[1].records[0]
+    assert len(rows) == max(react.steps, evu_.steps)
+    for i, row in enumerate(rows):
+        cells = row.find_all("td")
+        assert len(cells) == 2
+        for cell, record in zip(cells, (react, evu_), strict=True):
+            if i < record.steps:
+                assert cell.find("code", cls="action").text() == record.trajectory[i].action
+            else:
+                assert cell.find("p", cls="ended")
+    diverging = [int(r.attrs["data-step"]) for r in rows if "diverge" in r.classes]
+    assert diverging == [DIVERGE_AT + 1]
+    assert rows[DIVERGE_AT].find("div", cls="diverge").text() == "first divergence"
+    assert dom.find("p", cls="divergence-note").text() == f"First divergence: step {DIVERGE_AT + 1}."
+    png = chromium.screenshot(file_url(page, "cmp=0"), shots / "side_by_side.png")
+    keep_shot(png)
+    assert_looks_drawn(png)
+
+
+def test_script_in_a_completion_is_text(hostile_run, load, tmp_path, chromium, shots):
+    page = write_report([hostile_run], tmp_path / "hostile.html")
+    html = page.read_text()
+    for raw in (PAYLOAD, BREAKOUT, IMG):
+        assert raw not in html  # nowhere as markup, not even inside the data blocks
+    overview = load(page)
+    row = visible_rows(overview)[0]
+    assert (
+        row.find_all("td")[1].text() == "<b>bold</b>"
+        and row.find("td", cls="err").text() == f"boom {PAYLOAD}"
+    )
+    dom = load(page, "ep=0.0&calls=open")
+    body = dom.find("body")
+    assert "data-pwned" not in body.attrs and dom.find_all("img") == [] and dom.find_all("b") == []
+    article = dom.find("article", cls="step")
+    assert article.find("pre", cls="completion").text() == f"Thought: {PAYLOAD}\nAction: look"
+    assert article.find("dd", cls="field-thought").text() == PAYLOAD
+    assert article.find("dd", cls="field-belief_state").text() == BREAKOUT
+    assert article.find("pre", cls="observation").text() == IMG
+    assert [p.text() for p in article.find_all("pre", cls="message")] == [f"system {BREAKOUT}", IMG]
+    assert dom.find("p", cls="goal").text() == PAYLOAD
+    assert "open" in article.find("details", cls="call").attrs
+    png = chromium.screenshot(file_url(page, "ep=0.0&calls=open"), shots / "script_as_text.png")
+    keep_shot(png)
+    assert_looks_drawn(png)
+
+
+def assert_looks_drawn(png, size=(1400, 1000)):
+    """A real page: the requested size, and more than a blank background."""
+    image = Image.open(png).convert("L")
+    assert image.size == size
+    histogram = image.histogram()
+    assert max(histogram) < 0.97 * sum(histogram)  # not one flat colour
+    assert sum(histogram[:128]) > 2000  # dark pixels: text was drawn
+
+
+def test_screenshots_of_overview_and_timeline(page, chromium, shots):
+    for name, fragment in (("overview", ""), ("timeline", "ep=1.0")):
+        png = chromium.screenshot(file_url(page, fragment), shots / f"{name}.png")
+        keep_shot(png)
+        assert_looks_drawn(png)
+
+
+def test_large_run_opens_with_lazy_bodies(big_run, tmp_path, load, chromium, shots):
+    page = write_report([big_run], tmp_path / "big.html")
+    dom = load(page)
+    assert len(visible_rows(dom)) == 161
+    assert dom.find_all("article", cls="step") == []
+    assert float(dom.find("html").attrs["data-ready-ms"]) > 0  # the open-time mark the benchmark reads
+    opened = load(page, "ep=0.160")
+    assert len(opened.find_all("article", cls="step")) == 40
+    assert (
+        opened.find("div", cls="episode-view").find("h2").text()
+        == load_runs([big_run])[0].records[160].episode_id
+    )
+
+
+def test_cli_view(real_runs, tmp_path):
+    out = tmp_path / "cli.html"
+    cmd = [sys.executable, "-m", "evu_programs", "view", str(real_runs["react"]), str(real_runs["react+evu"])]
+    done = subprocess.run([*cmd, "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert out.stat().st_size > 10_000 and "wrote" in done.stderr
+    missing = subprocess.run(
+        [*cmd[:4], str(tmp_path / "nope"), "--out", str(out)], capture_output=True, text=True
+    )
+    assert (
+        missing.returncode == 2
+        and missing.stderr.count("\n") == 1
+        and "run directory not found" in missing.stderr
+    )
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "manifest.json").write_text((real_runs["react"] / "manifest.json").read_text())
+    nothing = subprocess.run([*cmd[:4], str(empty), "--out", str(out)], capture_output=True, text=True)
+    assert nothing.returncode == 2 and "no episodes" in nothing.stderr and "Traceback" not in nothing.stderr
