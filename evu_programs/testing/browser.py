@@ -48,9 +48,10 @@ class Chromium:
             raise RuntimeError(f"chromium exited {done.returncode}: {done.stderr.strip()[-500:]}")
         return done.stdout
 
-    def dump_dom(self, url: str) -> str:
-        """The DOM after the page has loaded and its scripts ran, serialised as HTML."""
-        return self._run(url, "--dump-dom")
+    def dump_dom(self, url: str, *args: str) -> str:
+        """The DOM after the page has loaded and its scripts ran, serialised as HTML; `args` are more
+        Chromium switches (e.g. `--virtual-time-budget=1000` to let timers run before the dump)."""
+        return self._run(url, *args, "--dump-dom")
 
     def screenshot(self, url: str, out: str | Path, size: tuple[int, int] = (1400, 1000)) -> Path:
         """A PNG of the page's first `size` pixels."""

@@ -9,8 +9,10 @@ import pytest
 from conftest import BREAKOUT, DETOUR, DIVERGE_AT, IMG, PAYLOAD, SURPRISES, keep_shot
 from PIL import Image
 
+import evu_programs as evu
 from evu_programs.runs.report import load_runs
 from evu_programs.testing.browser import file_url
+from evu_programs.testing.synthetic import synthetic_records, write_synthetic_run
 from evu_programs.view import write_report
 
 
@@ -38,7 +40,7 @@ def test_overview_lists_runs_and_episodes(page, runs, load):
     assert "95% CI 34.2–100.0%" in cards[1].text()  # the Wilson interval of 2/2
     assert "tokens / task" in cards[0].text() and "grounding" in cards[0].text()
     react_grounding = runs[0].records[0].grounding_rate
-    assert react_grounding < 1 and "1 invalid actions" in cards[0].text()
+    assert react_grounding < 1 and "(1 invalid)" in cards[0].text()
     rows = visible_rows(dom)
     assert len(rows) == 4
     cells = [[td.text() for td in row.find_all("td")] for row in rows]
@@ -197,3 +199,36 @@ def test_cli_view(real_runs, tmp_path):
     (empty / "manifest.json").write_text((real_runs["react"] / "manifest.json").read_text())
     nothing = subprocess.run([*cmd[:4], str(empty), "--out", str(out)], capture_output=True, text=True)
     assert nothing.returncode == 2 and "no episodes" in nothing.stderr and "Traceback" not in nothing.stderr
+
+
+@pytest.fixture(scope="module")
+def mixed_run(tmp_path_factory):
+    """Six short synthetic episodes: two successes, three failures, one error."""
+    tasks = [evu.Task(id=f"light/{name}/0", env="light", name=name) for name in "abcdef"]
+    records = synthetic_records(tasks, "react", steps=3)
+    outcomes = {"a": {"success": True, "score": 100.0}, "d": {"success": True, "score": 100.0},
+                "f": {"error": "RuntimeError: provider down"}}  # fmt: skip
+    records = [r.model_copy(update=outcomes.get(r.task.name, {})) for r in records]
+    records = [r.model_copy(update={"steps": 1 + i % 3}) for i, r in enumerate(records)]
+    return write_synthetic_run(tmp_path_factory.mktemp("mixed") / "run", records, env="light")
+
+
+def shown(dom):
+    return [
+        (row.find_all("td")[1].text(), row.attrs["data-outcome"])
+        for row in visible_rows(dom)
+        if "hidden" not in row.attrs
+    ]
+
+
+def test_episode_list_filters_and_sorts(mixed_run, tmp_path, load):
+    page = write_report([mixed_run], tmp_path / "mixed.html")
+    assert [t for t, _ in shown(load(page, "outcome=failure"))] == ["b", "c", "e"]
+    assert shown(load(page, "outcome=error")) == [("f", "error")]
+    assert [t for t, _ in shown(load(page, "q=provider"))] == ["f"]  # the error text is searched too
+    dom = load(page, "sort=steps&dir=desc")
+    assert [t for t, _ in shown(dom)] == ["c", "f", "b", "e", "a", "d"]  # stable within equal step counts
+    assert dom.find("span", id="filter-count").text() == "6 of 6"
+    assert load(page, "q=b").find("span", id="filter-count").text() == "1 of 6"
+    by_task = load(page, "sort=task&dir=desc")
+    assert [t for t, _ in shown(by_task)] == list("fedcba")
