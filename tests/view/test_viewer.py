@@ -6,8 +6,8 @@ import subprocess
 import sys
 
 import pytest
-from conftest import BREAKOUT, DETOUR, DIVERGE_AT, IMG, PAYLOAD, SURPRISES, keep_shot
 from PIL import Image
+from view_fixtures import BREAKOUT, DETOUR, DIVERGE_AT, IMG, PAYLOAD, SURPRISES, keep_shot
 
 import evu_programs as evu
 from evu_programs.runs.report import load_runs
