@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import statistics
 import sys
@@ -77,9 +78,11 @@ def main() -> None:
             pages[name] = write_report(dirs, root / f"{len(pages)}.html")
             render_s[name] = time.perf_counter() - started
         results = {}
+        load = os.getloadavg()[0]
         print(
             f"chromium: {browser.binary}; {len(tasks)} tasks x {args.steps} steps; median of {args.repeats}"
         )
+        print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at the start (timings grow with it)")
         print(f"{'page':28} {'MB':>6} {'write s':>8} {'fcp ms':>8} {'ready ms':>9} {'frame ms':>9}")
         for name, page in pages.items():
             m = measure(browser, page, "", args.repeats)
@@ -108,6 +111,8 @@ def main() -> None:
         for label, value in ratios.items():
             print(f"ratio {label}: {value:.2f}")
         results["ratios"] = ratios
+        results["load_average"] = [load, os.getloadavg()[0]]
+        print(f"load average at the end: {os.getloadavg()[0]:.1f}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
 

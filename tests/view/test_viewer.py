@@ -7,9 +7,13 @@ from PIL import Image
 from typer.testing import CliRunner
 from view_fixtures import BREAKOUT, DETOUR, DIVERGE_AT, IMG, PAYLOAD, SURPRISES, keep_shot
 
+import evu_programs as evu
 from evu_programs.cli.app import app
 from evu_programs.runs.report import load_runs
 from evu_programs.testing.browser import file_url
+from evu_programs.testing.lightenv import LIGHT_SPEC
+from evu_programs.testing.scripted import ScriptedLM, gold_responder
+from evu_programs.testing.synthetic import synthetic_records, write_synthetic_run
 from evu_programs.view import write_report
 
 
@@ -114,7 +118,9 @@ def test_side_by_side_aligns_steps_and_marks_divergence(page, runs, load, chromi
     diverging = [int(r.attrs["data-step"]) for r in rows if "diverge" in r.classes]
     assert diverging == [DIVERGE_AT + 1]
     assert rows[DIVERGE_AT].find("div", cls="diverge").text() == "first divergence"
-    assert dom.find("p", cls="divergence-note").text() == f"First divergence: step {DIVERGE_AT + 1}."
+    assert (
+        dom.find("p", cls="divergence-note").text() == f"First divergence: step {DIVERGE_AT + 1}. jump to it"
+    )
     png = chromium.screenshot(file_url(page, "cmp=0"), shots / "side_by_side.png")
     keep_shot(png)
     assert_looks_drawn(png)
@@ -198,3 +204,71 @@ def test_cli_view(real_runs, tmp_path):
     )
     to_dir = runner.invoke(app, ["view", dirs[0], "--out", str(tmp_path)])
     assert to_dir.exit_code == 2 and "is a directory" in to_dir.stderr
+
+
+@pytest.fixture(scope="module")
+def chained_run(tmp_path_factory):
+    """A chained react+evu episode on the light env: several predictors, so several calls per step."""
+    task = LIGHT_SPEC.tasks("unseen")[0]
+    env = LIGHT_SPEC.make_env()
+    gold = env.expert_actions(task)
+    env.close()
+    out = tmp_path_factory.mktemp("chained") / "run"
+    evu.run(
+        "react+evu",
+        env=LIGHT_SPEC,
+        tasks=[task],
+        out=out,
+        mode="chained",
+        model=ScriptedLM(gold_responder(gold)),
+    )
+    return out
+
+
+def test_chained_calls_show_each_predictors_exact_prompt(chained_run, tmp_path, load):
+    record = load_runs([chained_run])[0].records[0]
+    assert record.success and len(record.trajectory[1].calls) > 2
+    page = write_report([chained_run], tmp_path / "chained.html")
+    steps = load(page, "ep=0.0").find_all("article", cls="step")
+    assert len(steps) == record.steps
+    for article, step in zip(steps, record.trajectory, strict=True):
+        calls = article.find_all("details", cls="call")
+        assert [c.find("summary").text().split(" · ")[1] for c in calls] == [c.step for c in step.calls]
+        for box, call in zip(calls, step.calls, strict=True):
+            assert [p.text() for p in box.find_all("pre", cls="message")] == [
+                m["content"] for m in call.messages
+            ]
+            assert box.find("pre", cls="completion").text() == call.completion
+
+
+@pytest.fixture(scope="module")
+def mixed_run(tmp_path_factory):
+    """Six short synthetic episodes: two successes, three failures, one error."""
+    tasks = [evu.Task(id=f"light/{name}/0", env="light", name=name) for name in "abcdef"]
+    records = synthetic_records(tasks, "react", steps=3)
+    outcomes = {"a": {"success": True, "score": 100.0}, "d": {"success": True, "score": 100.0},
+                "f": {"error": "RuntimeError: provider down"}}  # fmt: skip
+    records = [r.model_copy(update=outcomes.get(r.task.name, {})) for r in records]
+    records = [r.model_copy(update={"steps": 1 + i % 3}) for i, r in enumerate(records)]
+    return write_synthetic_run(tmp_path_factory.mktemp("mixed") / "run", records, env="light")
+
+
+def shown(dom):
+    return [
+        (row.find_all("td")[1].text(), row.attrs["data-outcome"])
+        for row in visible_rows(dom)
+        if "hidden" not in row.attrs
+    ]
+
+
+def test_episode_list_filters_and_sorts(mixed_run, tmp_path, load):
+    page = write_report([mixed_run], tmp_path / "mixed.html")
+    assert [t for t, _ in shown(load(page, "outcome=failure"))] == ["b", "c", "e"]
+    assert shown(load(page, "outcome=error")) == [("f", "error")]
+    assert [t for t, _ in shown(load(page, "q=provider"))] == ["f"]  # the error text is searched too
+    dom = load(page, "sort=steps&dir=desc")
+    assert [t for t, _ in shown(dom)] == ["c", "f", "b", "e", "a", "d"]  # stable within equal step counts
+    assert dom.find("span", id="filter-count").text() == "6 of 6"
+    assert load(page, "q=b").find("span", id="filter-count").text() == "1 of 6"
+    by_task = load(page, "sort=task&dir=desc")
+    assert [t for t, _ in shown(by_task)] == list("fedcba")
