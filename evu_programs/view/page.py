@@ -160,7 +160,7 @@ def write_report(run_dirs: Iterable[str | Path], out: str | Path, title: str | N
     runs = load_runs(run_dirs)  # EvuError on a missing directory or an empty run
     out = Path(out)
     if out.is_dir():
-        raise EvuError(f"--out is a directory, not a file: {out}")
+        raise EvuError(f"{out} is a directory: give the page a file name, e.g. {out / 'report.html'}")
     text = render_report(runs, title)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
