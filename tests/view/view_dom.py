@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from html.parser import HTMLParser
 
+from PIL import Image
+
 VOID = {"area", "base", "br", "col", "embed", "hr", "img", "input", "link", "meta", "source", "track", "wbr"}
 
 
@@ -72,3 +74,16 @@ def parse(html: str) -> Node:
     builder.feed(html)
     builder.close()
     return builder.root
+
+
+def visible_rows(dom):
+    return dom.find("table", id="episode-table").find_all("tr", cls="episode")
+
+
+def assert_looks_drawn(png, size=(1400, 1000)):
+    """A real page: the requested size, and more than a blank background."""
+    image = Image.open(png).convert("L")
+    assert image.size == size
+    histogram = image.histogram()
+    assert max(histogram) < 0.97 * sum(histogram)  # not one flat colour
+    assert sum(histogram[:128]) > 2000  # dark pixels: text was drawn
