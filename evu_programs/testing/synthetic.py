@@ -17,7 +17,8 @@ from pathlib import Path
 from evu_programs.envs.base import Task
 from evu_programs.program.variants import get_variant
 from evu_programs.prompting.labels import field_label
-from evu_programs.records import EpisodeRecord, LMCall, RunManifest, StepRecord
+from evu_programs.records import EpisodeRecord, LMCall, StepRecord
+from evu_programs.runs.config import RunManifest
 from evu_programs.runs.store import RunStore
 
 __all__ = ["synthetic_records", "write_synthetic_run"]

@@ -19,7 +19,8 @@ import jinja2
 from markupsafe import Markup
 
 from evu_programs.errors import EvuError
-from evu_programs.records import EpisodeRecord, RunManifest
+from evu_programs.records import EpisodeRecord
+from evu_programs.runs.config import RunManifest
 from evu_programs.runs.metrics import SplitSummary, summarize
 from evu_programs.runs.report import Run, load_runs
 from evu_programs.runs.secrets import redact
@@ -30,10 +31,8 @@ from evu_programs.view.payload import embed_json, episode_body
 __all__ = ["RunView", "EpisodeRow", "run_labels", "render_report", "write_report"]
 
 TEMPLATE_DIR = "view"
-_CONFIG_KEYS = (
-    "env", "split", "variant", "mode", "model", "constrain", "adapter", "max_steps", "history", "limit",
-    "split_file", "n_tasks", "generated_data", "created", "git_revision",
-)  # fmt: skip
+#: Shown apart (lm settings, versions) or not at all.
+_NOT_CONFIG = ("schema_version", "lm_kwargs", "versions")
 
 
 @dataclass(frozen=True)
@@ -81,8 +80,10 @@ def run_labels(manifests: Sequence[RunManifest], paths: Sequence[Path]) -> list[
 
 
 def _config(manifest: RunManifest) -> list[tuple[str, str]]:
-    data = manifest.model_dump()
-    items = [(key, data[key]) for key in _CONFIG_KEYS if data.get(key) not in (None, "")]
+    """Every setting the manifest holds, in its own order (empty ones left out), then the LM
+    settings and the package versions."""
+    data = manifest.model_dump(exclude=set(_NOT_CONFIG))
+    items = [(key, value) for key, value in data.items() if value not in (None, "", {}, [])]
     items += [(f"lm {k}", v) for k, v in sorted(manifest.lm_kwargs.items())]
     items += [(f"version {k}", v) for k, v in sorted(manifest.versions.items())]
     return [(key, redact(str(value))) for key, value in items]
