@@ -33,6 +33,8 @@ __all__ = ["RunView", "EpisodeRow", "run_labels", "render_report", "write_report
 TEMPLATE_DIR = "view"
 #: Shown apart (lm settings, versions) or not at all.
 _NOT_CONFIG = ("schema_version", "lm_kwargs", "versions")
+#: Hex digests, which the secret filter would take for keys.
+_DIGESTS = ("git_revision", "program_hash")
 
 
 @dataclass(frozen=True)
@@ -86,7 +88,7 @@ def _config(manifest: RunManifest) -> list[tuple[str, str]]:
     items = [(key, value) for key, value in data.items() if value not in (None, "", {}, [])]
     items += [(f"lm {k}", v) for k, v in sorted(manifest.lm_kwargs.items())]
     items += [(f"version {k}", v) for k, v in sorted(manifest.versions.items())]
-    return [(key, redact(str(value))) for key, value in items]
+    return [(key, str(value) if key in _DIGESTS else redact(str(value))) for key, value in items]
 
 
 def _row(run: int, index: int, record: EpisodeRecord) -> EpisodeRow:

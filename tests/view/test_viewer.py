@@ -32,6 +32,12 @@ def test_overview_lists_runs_and_episodes(page, runs, load):
     assert "2/2 = 100.0%" in cards[1].find("td", cls="success-rate").text()
     assert "95% CI 34.2–100.0%" in cards[1].text()  # the Wilson interval of 2/2
     assert "tokens / task" in cards[0].text() and "grounding" in cards[0].text()
+    config = {
+        tr.find("th").text(): tr.find("td").text()
+        for tr in cards[1].find("details", cls="config").find_all("tr")
+    }
+    assert config["variant"] == "react+evu" and config["model"] == runs[1].manifest.model
+    assert config["git_revision"] == runs[1].manifest.git_revision and config["version dspy"]
     react_grounding = runs[0].records[0].grounding_rate
     assert react_grounding < 1 and "(1 invalid)" in cards[0].text()
     rows = visible_rows(dom)
