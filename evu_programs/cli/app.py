@@ -15,6 +15,7 @@ from evu_programs.cli.export import export_command  # noqa: E402
 from evu_programs.cli.listing import envs_command, variants_command  # noqa: E402
 from evu_programs.cli.report import report  # noqa: E402
 from evu_programs.cli.run import run_command  # noqa: E402
+from evu_programs.cli.view import view  # noqa: E402
 from evu_programs.envs.registry import env_names, get_spec  # noqa: E402
 
 __all__ = ["app", "main"]
@@ -33,6 +34,7 @@ app.command("report")(report)
 app.command("bench")(bench)
 app.command("export")(export_command)
 app.command("annotate")(annotate_command)
+app.command("view")(view)
 
 
 def _mount_env_commands() -> None:
