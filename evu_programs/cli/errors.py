@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import typer
@@ -12,7 +14,7 @@ import typer
 from evu_programs.errors import EvuError
 from evu_programs.runs.secrets import redact
 
-__all__ = ["fail", "user_errors"]
+__all__ = ["fail", "user_errors", "check_out_dir", "quiet_third_party"]
 
 EXIT_OK, EXIT_EPISODE_ERRORS, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -20,8 +22,34 @@ EXIT_OK, EXIT_EPISODE_ERRORS, EXIT_BAD_INPUT = 0, 1, 2
 def fail(message: str) -> None:
     """Print `message` (redacted, first line only) and exit 2."""
     first = redact(str(message)).strip().splitlines()[0] if str(message).strip() else "error"
-    print(f"evu: error: {first}", file=sys.stderr)
+    print(f"evu: error: {first}", file=sys.stderr, flush=True)
     raise typer.Exit(EXIT_BAD_INPUT)
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse an output path that cannot be a run directory (a file, an unwritable place)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise EvuError(f"--out {out} is a file, not a run directory: choose a directory")
+    probe = out
+    while not probe.exists():  # the nearest existing ancestor must take new entries
+        probe = probe.parent
+    if not probe.is_dir():
+        raise EvuError(f"--out {out}: {probe} is a file, not a directory")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise EvuError(f"--out {out}: cannot write in {probe}")
+    for name in ("manifest.json", "episodes.jsonl"):
+        if (out / name).exists() and not os.access(out / name, os.R_OK):
+            raise EvuError(f"--out {out}: cannot read {out / name}")
+
+
+def quiet_third_party() -> None:
+    """Keep LiteLLM's own hints (its provider list, "Give Feedback" banners) off the terminal:
+    the error they decorate reaches the user as one line of ours."""
+    import litellm
+
+    litellm.suppress_debug_info = True
+    litellm.set_verbose = False
 
 
 def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, user_errors
+from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, check_out_dir, quiet_third_party, user_errors
 from evu_programs.cli.options import takes_config
 from evu_programs.program.config import validated
 from evu_programs.runs.config import RunConfig
@@ -25,11 +25,16 @@ def run_command(
     resume: Annotated[bool, typer.Option(help="keep finished episodes, redo errored ones")] = False,
     out: Annotated[Path, typer.Option(help="run directory")] = Path("runs/latest"),
 ) -> None:
-    """Run a variant on a split and write OUT/manifest.json and OUT/episodes.jsonl."""
+    """Run a variant on a split and write OUT/manifest.json and OUT/episodes.jsonl.
+
+    Exit code 0 when every episode finished (success or failure), 1 when some episode was
+    recorded as an error (rerun with --resume to redo those), 2 on bad input."""
+    config = validated(RunConfig, **given)
+    check_out_dir(out)
+    quiet_third_party()
     from evu_programs.runs.metrics import format_summary, summarize
     from evu_programs.runs.runner import run
 
-    config = validated(RunConfig, **given)
     console = Console(stderr=True)
     progress = Progress(
         TextColumn("{task.description}"),
@@ -43,6 +48,7 @@ def run_command(
 
     def started(total: int, already: int) -> None:
         nonlocal bar
+        progress.start()  # only once the checks passed: an error line gets no bar (or blank line) before it
         bar = progress.add_task(
             f"{config.variant} on {config.env}/{config.split}", total=total, completed=already
         )
@@ -51,12 +57,17 @@ def run_command(
         mark = "error" if record.error else ("success" if record.success else "failure")
         progress.console.print(
             f"  {record.episode_id}: {mark}, score {record.score:g}, {record.steps} steps"
-            + (f" ({record.error})" if record.error else "")
+            + (f" ({record.error})" if record.error else ""),
+            markup=False,
+            highlight=False,
         )
         progress.advance(bar)
 
-    with progress:
+    try:
         result = run(config=config, out=out, resume=resume, on_episode=finished, on_start=started)
+    finally:
+        if bar is not None:
+            progress.stop()
     print(format_summary(summarize(result.records)))
     print(f"run directory: {result.out}")
     if result.errors:

@@ -112,3 +112,7 @@ class EnvSpec(ABC):
     def template_context(self) -> dict[str, Any]:
         """Extra variables for this env's jinja2 templates."""
         return {}
+
+    def check(self) -> None:
+        """Preflight, before any episode: raise an `EvuError` naming the fix when something the
+        env needs outside Python (a runtime, a data directory) is missing. Default: nothing."""

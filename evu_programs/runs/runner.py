@@ -150,6 +150,7 @@ def run(
         values["program_hash"] = _file_hash(values["program"])
     cfg: RunConfig = validated(RunConfig, **values).resolved()
     cfg.check()
+    spec.check()  # e.g. Java for ScienceWorld: one line now, not an error per episode
     if cfg.constraint_kind != "none":  # bad input, caught before any server starts
         check_backend(describe_lm(lm)[0] if lm is not None else cfg.model)
 

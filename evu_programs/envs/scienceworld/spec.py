@@ -5,6 +5,7 @@ from __future__ import annotations
 import atexit
 import json
 import os
+import shutil
 import threading
 from importlib import resources
 from pathlib import Path
@@ -42,6 +43,15 @@ def normalise_task_name(name: str) -> str:
 def paper_list(name: str):
     """A data file of the paper's setting shipped in this package (`data/SOURCE.md` names its source)."""
     return resources.files("evu_programs.envs.scienceworld").joinpath("data", name)
+
+
+def check_java() -> None:
+    """Raise `MissingDependencyError` (how to install Java) when no `java` is on PATH."""
+    if shutil.which("java") is None:
+        raise MissingDependencyError(
+            "ScienceWorld needs Java (a JRE 8 or newer) and no `java` is on PATH; install one "
+            "(e.g. apt-get install default-jre-headless, or brew install openjdk) and retry"
+        )
 
 
 def _catalogue_file() -> Path:
@@ -92,6 +102,7 @@ class _Catalogue:
                 from scienceworld import ScienceWorldEnv
             except ImportError as exc:
                 raise MissingDependencyError("scienceworld is not installed; run: pip install -e .") from exc
+            check_java()
             self._engine = ScienceWorldEnv("", envStepLimit=10**9)
             atexit.register(self.close)
         return self._engine
@@ -143,7 +154,12 @@ class ScienceWorldSpec(EnvSpec):
     def __init__(self) -> None:
         self.catalogue = _Catalogue()
 
+    def check(self) -> None:
+        """ScienceWorld runs in a JVM: refuse to start without a `java` on PATH."""
+        check_java()
+
     def make_env(self, **options: Any):
+        check_java()
         from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv
 
         return ScienceWorldTextEnv(**options)
