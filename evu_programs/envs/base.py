@@ -116,3 +116,4 @@ class EnvSpec(ABC):
     def check(self) -> None:
         """Preflight, before any episode: raise an `EvuError` naming the fix when something the
         env needs outside Python (a runtime, a data directory) is missing. Default: nothing."""
+        return None
