@@ -41,6 +41,34 @@ def check_out_dir(out: Path) -> None:
     for name in ("manifest.json", "episodes.jsonl"):
         if (out / name).exists() and not os.access(out / name, os.R_OK):
             raise EvuError(f"--out {out}: cannot read {out / name}")
+    if out.is_dir():
+        _check_ours(out)
+
+
+def _check_ours(out: Path) -> None:
+    """A directory holding something other than a run of ours is refused, never overwritten."""
+    from pydantic import ValidationError
+
+    from evu_programs.records import EpisodeRecord
+    from evu_programs.runs.config import RunManifest
+
+    manifest, episodes = out / "manifest.json", out / "episodes.jsonl"
+    ours = {"manifest.json", "episodes.jsonl", "manifest.json.tmp", "episodes.jsonl.tmp"}
+    others = sorted(p.name for p in out.iterdir() if p.name not in ours)
+    if others and not manifest.exists():
+        raise EvuError(f"--out {out} holds other files ({others[0]}, ...) and no run: choose a new directory")
+    if manifest.exists():
+        try:
+            RunManifest.model_validate_json(manifest.read_text(encoding="utf-8"))
+        except (ValidationError, ValueError, UnicodeDecodeError) as exc:
+            raise EvuError(f"--out {out}: manifest.json is not a run manifest of ours") from exc
+    if episodes.exists():
+        lines = [ln for ln in episodes.read_text(encoding="utf-8", errors="replace").splitlines() if ln.strip()]
+        for line in lines[:-1]:  # only the last line may be torn (by a kill)
+            try:
+                EpisodeRecord.model_validate_json(line)
+            except (ValidationError, ValueError) as exc:
+                raise EvuError(f"--out {out}: episodes.jsonl holds lines that are not episodes") from exc
 
 
 def quiet_third_party() -> None:

@@ -20,7 +20,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import random
 import re
+import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -29,7 +32,13 @@ import urllib.request
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
-__all__ = ["MockServer", "reply_for", "FORMAT_HEADER"]
+__all__ = ["MockServer", "reply_for", "FORMAT_HEADER", "FAULT_KINDS"]
+
+#: Faults the server can inject, each modelled on what real providers do:
+#: rate limits with and without a Retry-After header, server errors, a connection reset
+#: mid-request, a request held past the client's timeout, and 200 answers whose text is
+#: empty, cut mid-field, or prose in no format.
+FAULT_KINDS = ("429-retry-after", "429", "500", "503", "reset", "timeout", "empty", "truncated", "noformat")
 
 #: The line that opens the format block of the project's text adapter.
 FORMAT_HEADER = "Reply in exactly this format, one field per line, in this order:"
@@ -101,7 +110,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_GET(self) -> None:  # noqa: N802 - http.server naming
         if self.path.rstrip("/").endswith("/stats"):
-            self._send(200, {"requests": self.server.count})
+            self._send(200, {"requests": self.server.count, "faults": dict(self.server.injected)})
         elif self.path.rstrip("/").endswith("/models"):
             self._send(200, {"object": "list", "data": [{"id": "mock", "object": "model"}]})
         else:
@@ -122,6 +131,15 @@ class _Handler(BaseHTTPRequestHandler):
         if self.server.latency > 0:
             time.sleep(self.server.latency)
         text = reply_for(messages, self.server.default_action)
+        fault = self.server.draw_fault()
+        if fault is not None and self._inject(fault):
+            return
+        if fault == "empty":
+            text = ""
+        elif fault == "truncated":
+            text = text[: max(1, len(text) // 3)]
+        elif fault == "noformat":
+            text = "I think the best thing to do here is to carefully consider the options before acting."
         prompt_tokens = sum(_tokens(_content(m)) for m in messages)
         completion_tokens = _tokens(text)
         self._send(
@@ -147,16 +165,58 @@ class _Handler(BaseHTTPRequestHandler):
         )
 
 
+    def _inject(self, fault: str) -> bool:
+        """Answer with the transport-level `fault`; False for faults carried in a 200 body."""
+        if fault.startswith("429") or fault in ("500", "503"):
+            status = int(fault[:3])
+            body = json.dumps({"error": {"message": f"injected {fault}", "type": "mock_fault"}}).encode()
+            self.send_response(status)
+            if fault == "429-retry-after":
+                self.send_header("Retry-After", "0")
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+            return True
+        if fault == "reset":  # RST instead of an answer
+            self.connection.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+            self.close_connection = True
+            self.connection.close()
+            return True
+        if fault == "timeout":  # hold the request, answer nothing, then drop it
+            time.sleep(self.server.hang_seconds)
+            self.close_connection = True
+            return True
+        return False
+
+
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
     request_queue_size = 64
 
-    def __init__(self, latency: float, default_action: str, max_requests: int):
+    def __init__(self, latency: float, default_action: str, max_requests: int, faults: float = 0.0,
+                 kinds: tuple[str, ...] = FAULT_KINDS, seed: int = 0, hang_seconds: float = 30.0,
+    ):  # fmt: skip
         super().__init__(("127.0.0.1", 0), _Handler)
         self.latency, self.default_action, self.max_requests = latency, default_action, max_requests
+        unknown = set(kinds) - set(FAULT_KINDS)
+        if unknown:
+            raise ValueError(f"unknown fault kinds {sorted(unknown)}; valid: {', '.join(FAULT_KINDS)}")
+        self.faults, self.kinds, self.hang_seconds = faults, tuple(kinds), hang_seconds
+        self.injected: dict[str, int] = {}
+        self._random = random.Random(seed)
         self.count = 0
         self._lock = threading.Lock()
+
+    def draw_fault(self) -> str | None:
+        """The fault for this request (None: answer normally), counted by kind."""
+        with self._lock:
+            if not self.kinds or self._random.random() >= self.faults:
+                return None
+            kind = self._random.choice(self.kinds)
+            self.injected[kind] = self.injected.get(kind, 0) + 1
+            return kind
 
     def note_request(self) -> None:
         with self._lock:
@@ -170,7 +230,12 @@ class MockServer:
     """The mock server as a context manager, in a thread of this process or in a child process."""
 
     def __init__(self, latency: float = 0.0, default_action: str = "look around", *,
-                 max_seconds: float = 900.0, max_requests: int = 200_000, process: bool = False):  # fmt: skip
+                 max_seconds: float = 900.0, max_requests: int = 200_000, process: bool = False,
+                 faults: float = 0.0, kinds: tuple[str, ...] = FAULT_KINDS, seed: int = 0,
+                 hang_seconds: float = 30.0):  # fmt: skip
+        """`faults` is the share of chat requests answered with a fault drawn from `kinds`
+        (seeded by `seed`); a "timeout" fault holds the request `hang_seconds` unanswered."""
+        self.faults, self.kinds, self.seed, self.hang_seconds = faults, tuple(kinds), seed, hang_seconds
         self.latency, self.default_action = latency, default_action
         self.max_seconds, self.max_requests, self.process = max_seconds, max_requests, process
         self.port: int | None = None
@@ -188,7 +253,9 @@ class MockServer:
         if self.process:
             cmd = [sys.executable, __file__, "--latency", str(self.latency), "--max-seconds",
                    str(self.max_seconds), "--max-requests", str(self.max_requests),
-                   "--default-action", self.default_action]  # fmt: skip
+                   "--default-action", self.default_action, "--faults", str(self.faults),
+                   "--kinds", ",".join(self.kinds), "--seed", str(self.seed),
+                   "--hang-seconds", str(self.hang_seconds)]  # fmt: skip
             self._child = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
             assert self._child.stdout is not None
             line = self._child.stdout.readline()  # "mock server listening on port N", or EOF if it died
@@ -197,7 +264,8 @@ class MockServer:
                 raise RuntimeError(f"mock server process exited with code {self._child.returncode}")
             self.port = int(line.split()[-1])
             return self
-        self._server = _Server(self.latency, self.default_action, self.max_requests)
+        self._server = _Server(self.latency, self.default_action, self.max_requests, self.faults,
+                               self.kinds, self.seed, self.hang_seconds)  # fmt: skip
         self.port = self._server.server_address[1]
         threading.Thread(
             target=self._server.serve_forever, kwargs={"poll_interval": 0.1}, daemon=True
@@ -211,6 +279,11 @@ class MockServer:
         """Chat requests answered so far (asked over HTTP, so it works for a child process too)."""
         with urllib.request.urlopen(f"{self.api_base}/stats", timeout=5) as response:
             return int(json.loads(response.read())["requests"])
+
+    def faults_injected(self) -> dict[str, int]:
+        """How many faults of each kind were injected so far."""
+        with urllib.request.urlopen(f"{self.api_base}/stats", timeout=5) as response:
+            return dict(json.loads(response.read())["faults"])
 
     def stop(self) -> None:
         """Stop answering and release the port (and the child process)."""
@@ -239,8 +312,14 @@ def main() -> None:
     parser.add_argument("--default-action", default="look around")
     parser.add_argument("--max-seconds", type=float, default=900.0)
     parser.add_argument("--max-requests", type=int, default=200_000)
+    parser.add_argument("--faults", type=float, default=0.0, help="share of requests given a fault")
+    parser.add_argument("--kinds", default=",".join(FAULT_KINDS), help="comma-separated fault kinds")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--hang-seconds", type=float, default=30.0)
     args = parser.parse_args()
-    server = _Server(args.latency, args.default_action, args.max_requests)
+    kinds = tuple(k for k in args.kinds.split(",") if k)
+    server = _Server(args.latency, args.default_action, args.max_requests, args.faults, kinds, args.seed,
+                     args.hang_seconds)  # fmt: skip
     print(f"mock server listening on port {server.server_address[1]}", flush=True)
     timer = threading.Timer(args.max_seconds, server.shutdown)
     timer.daemon = True
