@@ -63,7 +63,8 @@ def _check_ours(out: Path) -> None:
         except (ValidationError, ValueError, UnicodeDecodeError) as exc:
             raise EvuError(f"--out {out}: manifest.json is not a run manifest of ours") from exc
     if episodes.exists():
-        lines = [ln for ln in episodes.read_text(encoding="utf-8", errors="replace").splitlines() if ln.strip()]
+        text = episodes.read_text(encoding="utf-8", errors="replace")
+        lines = [ln for ln in text.splitlines() if ln.strip()]
         for line in lines[:-1]:  # only the last line may be torn (by a kill)
             try:
                 EpisodeRecord.model_validate_json(line)

@@ -164,7 +164,6 @@ class _Handler(BaseHTTPRequestHandler):
             },
         )
 
-
     def _inject(self, fault: str) -> bool:
         """Answer with the transport-level `fault`; False for faults carried in a 200 body."""
         if fault.startswith("429") or fault in ("500", "503"):

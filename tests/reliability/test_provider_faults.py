@@ -34,7 +34,8 @@ def test_retries_and_timeout_are_dspy_litellm_settings():
 
 def test_every_fault_kind_is_injected_and_counted():
     with MockServer(faults=1.0, seed=3, hang_seconds=0.1) as server:
-        lm = make_lm("openai/mock", api_base=server.api_base, api_key=SECRET, retries=0, timeout=5, cache=False)
+        lm = make_lm("openai/mock", api_base=server.api_base, api_key=SECRET, retries=0, timeout=5,
+                     cache=False)  # fmt: skip
         for i in range(40):
             try:
                 lm(f"say something {i}")
