@@ -1,11 +1,13 @@
 """Robust reading of labelled-text completions (`Label: value` lines).
 
 Tolerates case, markdown emphasis and headings, bullets, code fences, text before or after
-the fields, missing and extra fields. The first occurrence of a field wins (two Action lines:
+the fields, missing and extra fields, markdown headings without a colon (`## Action`), and a
+JSON object in place of labelled lines. The first occurrence of a field wins (two Action lines:
 the first counts). The action is a single line with quotes, backticks and a final period removed."""
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Sequence
 
@@ -15,6 +17,27 @@ __all__ = ["parse_labelled", "clean_action"]
 
 _LINE = re.compile(r"^[\s>#*_`\-•]*(?:\d+[.)]\s*)?([A-Za-z][A-Za-z0-9 _]{0,40}?)[\s*_`]*[:：]\s*(.*)$")
 _FENCE = re.compile(r"^\s*```")
+_HEADING = re.compile(r"^\s*#{1,6}\s*[*_]*([A-Za-z][A-Za-z0-9 _]{0,40}?)[*_:\s]*$")
+_OBJECT = re.compile(r"\{.*\}", re.S)
+
+
+def _from_json(text: str, wanted: set[str]) -> dict[str, list[str]]:
+    """The wanted fields of the first JSON object in `text` (keys in any label style)."""
+    match = _OBJECT.search(text)
+    if not match:
+        return {}
+    try:
+        data = json.loads(match.group(0))
+    except ValueError:
+        return {}
+    if not isinstance(data, dict):
+        return {}
+    found = {}
+    for key, value in data.items():
+        name = label_key(str(key))
+        if name in wanted and name not in found and value is not None:
+            found[name] = [value if isinstance(value, str) else json.dumps(value)]
+    return found
 
 
 def clean_action(text: str) -> str:
@@ -37,6 +60,11 @@ def parse_labelled(text: str, fields: Sequence[str]) -> tuple[dict[str, str], li
             continue
         match = _LINE.match(raw)
         key = label_key(match.group(1)) if match else None
+        heading = _HEADING.match(raw) if key not in wanted else None
+        if heading and label_key(heading.group(1)) in wanted and label_key(heading.group(1)) not in found:
+            current = label_key(heading.group(1))  # `## Action` with the value on the next lines
+            found[current] = []
+            continue
         if key in wanted:
             if key in found:  # a repeated field: ignore it and what follows it
                 current = None
@@ -47,6 +75,8 @@ def parse_labelled(text: str, fields: Sequence[str]) -> tuple[dict[str, str], li
             current = None  # an unknown labelled field ends the previous one
         elif current is not None:
             found[current].append(raw)
+    if not found:
+        found = _from_json(text, wanted)
     if not found and list(fields) == ["action"]:
         found["action"] = [text]  # an unlabelled single-action reply
     values = {}
