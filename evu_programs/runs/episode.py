@@ -7,23 +7,50 @@ import time
 import dspy
 
 from evu_programs.envs.base import Task
+from evu_programs.errors import EvuError
 from evu_programs.program.agent import EvuProgram
 from evu_programs.records import EpisodeRecord
 from evu_programs.runs.secrets import redact
 
-__all__ = ["play_episode"]
+__all__ = ["play_episode", "env_fault"]
 
 
-def play_episode(program: EvuProgram, task: Task, lm: dspy.BaseLM, model: str) -> EpisodeRecord:
-    """Play `task`; an exception becomes the record's `error` (redacted), never a crash."""
+#: Where the exceptions of the LM side come from: those already had LiteLLM's own retries,
+#: so they are recorded, not replayed.
+_LM_MODULES = ("litellm", "openai", "httpx", "httpcore", "dspy", "evu_programs")
+
+
+def env_fault(exc: BaseException) -> bool:
+    """True when `exc` looks like the env failing (a dead JVM, a simulator that raised), not the LM
+    or bad input: such an episode is replayed once on a fresh env."""
+    if isinstance(exc, EvuError):
+        return False
+    return not type(exc).__module__.startswith(_LM_MODULES)
+
+
+def play_episode(
+    program: EvuProgram, task: Task, lm: dspy.BaseLM, model: str, env_retries: int = 1
+) -> EpisodeRecord:
+    """Play `task`; an exception becomes the record's `error` (redacted), never a crash.
+
+    When the env fails mid-episode (`env_fault`), the pool has already dropped that env; the
+    episode is played again from the start on a fresh one, up to `env_retries` times."""
     started = time.perf_counter()
     base = dict(episode_id=task.id, task=task, variant=program.variant.name, mode=program.mode, model=model)
-    try:
-        with dspy.context(lm=lm):
-            pred = program(task=task)
-    except Exception as exc:  # recorded, the run goes on
-        message = redact(f"{type(exc).__name__}: {exc}".splitlines()[0][:500])
-        return EpisodeRecord(**base, error=message, wall_time_s=time.perf_counter() - started)
+    attempt = 0
+    while True:
+        try:
+            with dspy.context(lm=lm):
+                pred = program(task=task)
+            break
+        except Exception as exc:  # recorded, the run goes on
+            if attempt < env_retries and env_fault(exc):
+                attempt += 1
+                continue
+            message = redact(f"{type(exc).__name__}: {exc}".splitlines()[0][:500])
+            if attempt:
+                message += f" (after {attempt} env restart{'s' if attempt > 1 else ''})"
+            return EpisodeRecord(**base, error=message, wall_time_s=time.perf_counter() - started)
     steps = pred.trajectory
     calls = [c for s in steps for c in s.calls]
     return EpisodeRecord(
