@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, user_errors
+from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, check_out_dir, quiet_third_party, user_errors
 from evu_programs.cli.options import takes_config
 from evu_programs.program.config import validated
 from evu_programs.runs.config import RunConfig
@@ -24,8 +24,13 @@ def run_command(
     resume: Annotated[bool, typer.Option(help="keep finished episodes, redo errored ones")] = False,
     out: Annotated[Path, typer.Option(help="run directory")] = Path("runs/latest"),
 ) -> None:
-    """Run a variant on a split and write OUT/manifest.json and OUT/episodes.jsonl."""
+    """Run a variant on a split and write OUT/manifest.json and OUT/episodes.jsonl.
+
+    Exit code 0 when every episode finished (success or failure), 1 when some episode was
+    recorded as an error (rerun with --resume to redo those), 2 on bad input."""
     config = validated(RunConfig, **given)
+    check_out_dir(out)
+    quiet_third_party()
     title = f"{config.variant} on {config.env}/{config.split}"
     with ProgressDisplay(title) as shown:
         shown.phase("loading the runner (DSPy, LiteLLM)...")

@@ -45,16 +45,17 @@ class ProgressDisplay:
         self._lock = threading.Lock()
 
     def __enter__(self) -> ProgressDisplay:
-        self._progress.__enter__()
-        return self
+        return self  # the bar starts with the run (`start`): a bad-input line gets no bar before it
 
     def __exit__(self, *exc: object) -> None:
-        self._progress.__exit__(*exc)
+        if self._bar is not None:
+            self._progress.stop()
 
     def phase(self, message: str) -> None:
         self.console.print(escape(phase_line(message)), soft_wrap=True)
 
     def start(self, total: int, already: int) -> None:
+        self._progress.start()
         title = f"{escape(self.title)} (episodes)"
         self._bar = self._progress.add_task(title, total=total, completed=already)
 

@@ -203,6 +203,7 @@ def run(
         values["program_hash"] = _file_hash(values["program"])
     cfg: RunConfig = validated(RunConfig, **values).resolved()
     cfg.check()
+    spec.check()  # e.g. Java for ScienceWorld: one line now, not an error per episode
     if cfg.backend == "ray":
         from evu_programs.runs import ray_backend
 
