@@ -92,6 +92,10 @@ class EnvSpec(ABC):
     #: by the CLI as `evu <name> ...`; None when the env has none.
     cli: str | None = None
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> EnvSpec:
+        """A spec describes an env and starts none: copies of a program share it."""
+        return self
+
     @property
     def instructions_template(self) -> str:
         """The jinja2 template (under `templates/`) of this env's fixed rules and action grammar."""

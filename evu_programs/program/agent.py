@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import weakref
 from typing import Any
 
 import dspy
@@ -12,6 +11,7 @@ from evu_programs.envs.base import EnvSpec, StepResult, Task, TextEnv
 from evu_programs.errors import EvuError
 from evu_programs.lm.constraint import NO_CONSTRAINT, Constraint
 from evu_programs.lm.meter import CallMeter
+from evu_programs.program import state
 from evu_programs.program.compose import chain, context_fields, fuse
 from evu_programs.program.config import ProgramConfig
 from evu_programs.program.context import ContextPolicy, Turn
@@ -50,7 +50,6 @@ class EvuProgram(dspy.Module):
             )
         self.variant, self.spec, self.config, self.constraint = variant, spec, config, constraint
         self.mode, self.max_steps = config.mode, config.max_steps
-        self.adapter = make_adapter(config.adapter)
         self.context = ContextPolicy(
             variant.keeps_belief, config.history, variant.base_fields[:-1], variant.carried
         )
@@ -59,25 +58,29 @@ class EvuProgram(dspy.Module):
             action_templates=spec.action_templates(),
             **spec.template_context(),
         )
+        # The env's rules and action grammar are a fixed preamble the adapter always renders; the
+        # signatures' instructions hold only the step guide, which optimisers may rewrite.
+        self.adapter = make_adapter(config.adapter, preamble=self.instructions)
         mode, strict_estimate = config.mode, config.strict_estimate
         self._templates = [a.template for a in spec.action_templates()]
         lists = spec.lists_valid_actions
         if mode == "fused":
             later = context_fields(variant.keeps_belief, variant.plans, first=False, lists_actions=lists)
-            self.decide = dspy.Predict(fuse(variant.steps_at(False), later, self.instructions, "Decide"))
+            self.decide = dspy.Predict(fuse(variant.steps_at(False), later, "", "Decide"))
             if variant.plans:
                 first = context_fields(variant.keeps_belief, True, first=True, lists_actions=lists)
-                self.decide_first = dspy.Predict(fuse(variant.steps, first, self.instructions, "DecideFirst"))
+                self.decide_first = dspy.Predict(fuse(variant.steps, first, "", "DecideFirst"))
         else:
             inputs = context_fields(variant.keeps_belief, False, first=True, lists_actions=lists)
             for step, signature in zip(
-                variant.steps, chain(variant.steps, inputs, self.instructions, strict_estimate), strict=True
+                variant.steps, chain(variant.steps, inputs, "", strict_estimate), strict=True
             ):
                 if hasattr(self, step.name):
                     raise EvuError(f"step name {step.name!r} clashes with a program attribute")
                 setattr(self, step.name, dspy.Predict(signature))
+        # Its own pool: a copy (deepcopy, reset_copy, pickle) gets a new empty one, and the pool
+        # closes its envs when collected, so no copy ever closes another's envs.
         self._envs = EnvPool(spec, config.env_options)
-        weakref.finalize(self, self._envs.close)  # at garbage collection or at exit
 
     # -- one decision -------------------------------------------------------------------------
     def _calls_at(self, t: int) -> list[tuple[str, dspy.Predict]]:
@@ -155,6 +158,22 @@ class EvuProgram(dspy.Module):
             legacy_done=bool(records) and last.done,
             trajectory=records,
         )
+
+    # -- saved state with identity -----------------------------------------------------------
+    def identity(self) -> dict[str, Any]:
+        """What a saved state must match to load into this program (see `program/state.py`)."""
+        return state.identity(self)
+
+    def dump_state(self, json_mode: bool = True) -> dict[str, Any]:
+        """DSPy's per-predictor state (demos, instructions, field texts), each field named, plus
+        this program's identity under the key `evu`."""
+        return state.dump(self, super().dump_state(json_mode=json_mode))
+
+    def load_state(self, saved: dict[str, Any], *, allow_unsafe_lm_state: bool = False) -> EvuProgram:
+        """Load state saved by `dump_state`/`save`: refused (`EvuError`, nothing changed) unless it
+        was saved from the same composition; predictors and fields are matched by name."""
+        state.load(self, saved, allow_unsafe_lm_state=allow_unsafe_lm_state)
+        return self
 
     def close(self) -> None:
         """Close the envs this program started."""

@@ -55,7 +55,7 @@ def fuse(
     for step in steps:
         for out, info in step.signature.output_fields.items():
             fields[out] = _output(info)
-    instructions = f"{env_instructions}\n\n{step_guide(steps)}"
+    instructions = "\n\n".join(p for p in (env_instructions, step_guide(steps)) if p)
     return dspy.make_signature(fields, instructions, signature_name=name)
 
 
@@ -71,7 +71,7 @@ def chain(
             fields[out] = _input(out, info.json_schema_extra["desc"])
         for out, info in step.signature.output_fields.items():
             fields[out] = _output(info)
-        instructions = f"{env_instructions}\n\n{_doc(step)}"
+        instructions = "\n\n".join(p for p in (env_instructions, _doc(step)) if p)
         signatures.append(dspy.make_signature(fields, instructions, signature_name=step.signature.__name__))
         earlier.update(step.signature.output_fields)
     return signatures

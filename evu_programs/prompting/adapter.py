@@ -1,8 +1,10 @@
 """`TextAdapter`: fused and chained programs as plain labelled text (`Belief State: ...`).
 
-The system message holds the instructions, what each output field must contain, and the
-reply format; the user message holds the inputs as labelled sections. Parsing never raises
-for a missing field: the value is "" and the agent counts a missing action as invalid."""
+The system message holds the fixed preamble (the env's rules and action grammar, which no
+optimiser edits), the instructions (what an optimiser may rewrite), what each output field must
+contain, and the reply format; the user message holds the inputs as labelled sections. Parsing
+never raises for a missing field: the value is "" and the agent counts a missing action as invalid.
+DSPy's chat and JSON adapters are offered with the same fixed preamble."""
 
 from __future__ import annotations
 
@@ -14,7 +16,14 @@ from dspy.adapters.base import Adapter
 from evu_programs.prompting.labels import field_label
 from evu_programs.prompting.parsing import parse_labelled
 
-__all__ = ["TextAdapter", "FORMAT_HEADER", "ADAPTERS", "make_adapter"]
+__all__ = [
+    "TextAdapter",
+    "PreambleChatAdapter",
+    "PreambleJSONAdapter",
+    "FORMAT_HEADER",
+    "ADAPTERS",
+    "make_adapter",
+]
 
 FORMAT_HEADER = "Reply in exactly this format, one field per line, in this order:"
 
@@ -23,8 +32,41 @@ def _desc(info) -> str:
     return (info.json_schema_extra or {}).get("desc", "")
 
 
-class TextAdapter(Adapter):
-    """Plain labelled text in and out, as the paper's prompts are written."""
+class _Preamble:
+    """Puts a fixed text (the env's rules) before whatever system message the adapter writes."""
+
+    preamble: str = ""
+
+    def format_system_message(self, signature: type[dspy.Signature]) -> str:
+        body = super().format_system_message(signature)  # type: ignore[misc]
+        return f"{self.preamble}\n\n{body}" if self.preamble else body
+
+
+class PreambleChatAdapter(_Preamble, dspy.ChatAdapter):
+    """DSPy's chat adapter with a fixed preamble."""
+
+    def __init__(self, preamble: str = "", **kwargs: Any):
+        super().__init__(**kwargs)
+        self.preamble = preamble
+
+
+class PreambleJSONAdapter(_Preamble, dspy.JSONAdapter):
+    """DSPy's JSON adapter with a fixed preamble."""
+
+    def __init__(self, preamble: str = "", **kwargs: Any):
+        super().__init__(**kwargs)
+        self.preamble = preamble
+
+
+class TextAdapter(_Preamble, Adapter):
+    """Plain labelled text in and out, as the paper's prompts are written.
+
+    `preamble` is rendered first in every system message, whatever the signature's instructions
+    say; `EvuProgram` puts the env's rules and action grammar there."""
+
+    def __init__(self, preamble: str = "", **kwargs: Any):
+        super().__init__(**kwargs)
+        self.preamble = preamble
 
     def format_field_description(self, signature: type[dspy.Signature]) -> str:
         lines = ["What to write:"]
@@ -41,11 +83,14 @@ class TextAdapter(Adapter):
 
     def format_system_message(self, signature: type[dspy.Signature]) -> str:
         return "\n\n".join(
-            [
+            part
+            for part in (
+                self.preamble,
                 self.format_task_description(signature),
                 self.format_field_description(signature),
                 self.format_field_structure(signature),
-            ]
+            )
+            if part
         )
 
     def format_user_message_content(
@@ -79,18 +124,40 @@ class TextAdapter(Adapter):
             for n in signature.output_fields
         )
 
+    def format_field_with_value(self, fields_with_values: dict[Any, Any], role: str = "user") -> str:
+        """Labelled lines for `{FieldInfoWithName: value}` (what `DummyLM` and DSPy's tools use)."""
+        lines = []
+        for field, value in fields_with_values.items():
+            text = str(value).strip()
+            label = field_label(field.name)
+            lines.append(f"{label}:\n{text}" if "\n" in text and role == "user" else f"{label}: {text}")
+        return ("\n\n" if role == "user" else "\n").join(lines)
+
+    def format_finetune_data(
+        self,
+        signature: type[dspy.Signature],
+        demos: list[dict[str, Any]],
+        inputs: dict[str, Any],
+        outputs: dict[str, Any],
+    ) -> dict[str, list[Any]]:
+        """The call as an OpenAI-style chat record (what `BootstrapFinetune` writes)."""
+        messages = self.format(signature=signature, demos=demos, inputs=inputs)
+        reply = self.format_assistant_message_content(signature=signature, outputs=outputs)
+        return {"messages": [*messages, {"role": "assistant", "content": reply}]}
+
     def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:
         values, _ = parse_labelled(completion, list(signature.output_fields))
         return values
 
 
-ADAPTERS = {"text": TextAdapter, "chat": dspy.ChatAdapter, "json": dspy.JSONAdapter}
+ADAPTERS = {"text": TextAdapter, "chat": PreambleChatAdapter, "json": PreambleJSONAdapter}
 
 
-def make_adapter(name: str) -> Adapter:
-    """An adapter by name: 'text' (ours, default), 'chat' or 'json' (DSPy's)."""
+def make_adapter(name: str, preamble: str = "") -> Adapter:
+    """An adapter by name: 'text' (ours, default), 'chat' or 'json' (DSPy's), each rendering
+    `preamble` first in its system message."""
     from evu_programs.errors import UnknownNameError
 
     if name not in ADAPTERS:
         raise UnknownNameError("adapter", name, ADAPTERS)
-    return ADAPTERS[name]()
+    return ADAPTERS[name](preamble=preamble)

@@ -62,6 +62,12 @@ class _Catalogue:
         self._templates: list[str] | None = None
         self._file: Path | None = None
 
+    def __getstate__(self) -> dict[str, Any]:  # a pickled spec carries no lock and no engine
+        return {}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__()
+
     def _read_disk(self) -> None:
         if self._file is not None:
             return
