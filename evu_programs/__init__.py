@@ -28,6 +28,7 @@ from evu_programs.program.variants import (  # noqa: E402
     variant_info,
     variants,
 )
+from evu_programs.optimize.api import optimize  # noqa: E402  (the function shadows its subpackage)
 from evu_programs.records import EpisodeRecord, LMCall, StepRecord  # noqa: E402
 from evu_programs.runs.config import RunConfig, RunManifest  # noqa: E402
 
@@ -59,6 +60,7 @@ __all__ = [
     "get_variant",
     "intervention_steps",
     "make_env",
+    "optimize",
     "register_variant",
     "run",
     "tasks",
