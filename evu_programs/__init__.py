@@ -14,6 +14,7 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 from evu_programs.envs.base import ActionTemplate, EnvSpec, EpisodeStart, StepResult, Task, TextEnv  # noqa: E402
 from evu_programs.envs.registry import env_names, get_spec, make_env, tasks  # noqa: E402
 from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError, UnknownNameError  # noqa: E402
+from evu_programs.optimize.api import optimize  # noqa: E402  (the function shadows its subpackage)
 from evu_programs.program.agent import EvuProgram  # noqa: E402
 from evu_programs.program.build import build  # noqa: E402
 from evu_programs.program.config import ProgramConfig  # noqa: E402
@@ -28,7 +29,6 @@ from evu_programs.program.variants import (  # noqa: E402
     variant_info,
     variants,
 )
-from evu_programs.optimize.api import optimize  # noqa: E402  (the function shadows its subpackage)
 from evu_programs.records import EpisodeRecord, LMCall, StepRecord  # noqa: E402
 from evu_programs.runs.config import RunConfig, RunManifest  # noqa: E402
 
