@@ -11,6 +11,7 @@ import typer  # noqa: E402
 
 from evu_programs.cli.bench import bench  # noqa: E402
 from evu_programs.cli.listing import envs_command, variants_command  # noqa: E402
+from evu_programs.cli.optimize import optimize_command  # noqa: E402
 from evu_programs.cli.report import report  # noqa: E402
 from evu_programs.cli.run import run_command  # noqa: E402
 from evu_programs.envs.registry import env_names, get_spec  # noqa: E402
@@ -29,6 +30,7 @@ app.command("envs")(envs_command)
 
 app.command("report")(report)
 app.command("bench")(bench)
+app.command("optimize")(optimize_command)
 
 
 def _mount_env_commands() -> None:

@@ -97,16 +97,15 @@ def step_of(steps: Sequence[StepRecord], outputs: Any, inputs: Any = None) -> St
     if len(found) <= 1:
         return found[0] if found else None
 
-    def fits(step: StepRecord) -> bool:
-        if step.t == 0:
-            return saw.get("previous_action", NO_ACTION_YET) == NO_ACTION_YET
+    def follows(step: StepRecord) -> bool:  # its inputs are what the step before left
         before = steps[step.t - 1]
         return (
-            saw.get("previous_action", before.action or NO_ACTION_YET) == (before.action or NO_ACTION_YET)
+            saw.get("previous_action", NO_ACTION_YET) == (before.action or NO_ACTION_YET)
             and saw.get("observation", before.observation) == before.observation
         )
 
-    return next((s for s in found if fits(s)), found[0])
+    later = [s for s in found if s.t > 0 and follows(s)]
+    return later[0] if later else found[0]
 
 
 def gepa_metric(
