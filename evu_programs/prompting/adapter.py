@@ -49,6 +49,13 @@ class PreambleChatAdapter(_Preamble, dspy.ChatAdapter):
         super().__init__(**kwargs)
         self.preamble = preamble
 
+    def _make_json_adapter_fallback(self) -> Adapter:  # its JSON retry keeps the preamble
+        return PreambleJSONAdapter(
+            self.preamble,
+            use_native_function_calling=self.use_native_function_calling,
+            parallel_tool_calls=self.parallel_tool_calls,
+        )
+
 
 class PreambleJSONAdapter(_Preamble, dspy.JSONAdapter):
     """DSPy's JSON adapter with a fixed preamble."""
