@@ -67,3 +67,19 @@ def test_tiny_budget_run_keeps_the_env_grammar(optimizer, mode, sw_spec, gold_ta
     for prompt in prompts:
         assert prompt.startswith("You are an agent inside ScienceWorld")
         assert all(t in prompt for t in grammar if t != "reset task")
+
+
+def test_simba_tiny_run_returns_a_playing_program(sw_spec, gold_task):
+    task, gold = gold_task
+    program = evu.build("react", env=sw_spec, max_steps=4)
+    lm = optimizer_lm(gold)
+    with dspy.context(lm=lm):
+        compiled = evu.optimize(
+            program,
+            [task, task],
+            optimizer="simba",
+            settings={"bsize": 2, "num_candidates": 2, "max_steps": 1},
+        )
+        pred = compiled(task=task)
+    assert pred.steps == 4 and all(r.valid for r in pred.trajectory)
+    assert all(p.startswith("You are an agent inside ScienceWorld") for p in _agent_prompts(lm))
