@@ -9,6 +9,8 @@ refuses any other composition with one error, and matches predictors and fields 
 from __future__ import annotations
 
 import copy
+import json
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from evu_programs.errors import EvuError
@@ -16,7 +18,7 @@ from evu_programs.errors import EvuError
 if TYPE_CHECKING:
     from evu_programs.program.agent import EvuProgram
 
-__all__ = ["SCHEMA_VERSION", "identity", "dump", "load", "check"]
+__all__ = ["SCHEMA_VERSION", "identity", "dump", "load", "check", "check_file"]
 
 SCHEMA_VERSION = 1
 _COMPARED = ("variant", "env", "mode", "adapter")
@@ -77,6 +79,21 @@ def check(program: EvuProgram, saved: dict[str, Any]) -> None:
                 differ.append(f"predictor {name!r} fields {other.get(name)} (this program: {mine.get(name)})")
     if differ:
         raise EvuError(f"program state saved for another composition: {'; '.join(differ)}")
+
+
+def check_file(path: str | Path, **expected: str) -> None:
+    """Refuse a saved program file (before any LM or env starts) whose variant, env, mode or
+    adapter differ from `expected`; field names are checked when it is loaded."""
+    try:
+        saved = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise EvuError(f"cannot read program file {path}: {exc}") from None
+    theirs = saved.get("evu") if isinstance(saved, dict) else None
+    if not isinstance(theirs, dict):
+        raise EvuError(f"{path} records no composition (variant, env, mode): not saved by an EvuProgram")
+    differ = [f"{k} {theirs.get(k)!r} (this run: {v!r})" for k, v in expected.items() if theirs.get(k) != v]
+    if differ:
+        raise EvuError(f"program file {path} was saved for another composition: {'; '.join(differ)}")
 
 
 def _by_name(entry: dict[str, Any], names: list[str]) -> dict[str, Any]:

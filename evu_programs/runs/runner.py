@@ -24,6 +24,7 @@ from evu_programs.lm.configure import configure_cache, describe_lm, make_lm
 from evu_programs.program.agent import EvuProgram
 from evu_programs.program.build import build
 from evu_programs.program.config import ProgramConfig, validated
+from evu_programs.program.state import check_file
 from evu_programs.program.variants import Variant, get_variant
 from evu_programs.records import EpisodeRecord
 from evu_programs.runs.config import RunConfig, RunManifest
@@ -150,6 +151,8 @@ def run(
         values["program_hash"] = _file_hash(values["program"])
     cfg: RunConfig = validated(RunConfig, **values).resolved()
     cfg.check()
+    if cfg.program and program is None:  # a foreign program file is refused before anything starts
+        check_file(cfg.program, variant=cfg.variant, env=spec.name, mode=cfg.mode, adapter=cfg.adapter)
     if cfg.constraint_kind != "none":  # bad input, caught before any server starts
         check_backend(describe_lm(lm)[0] if lm is not None else cfg.model)
 
