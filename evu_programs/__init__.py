@@ -15,6 +15,7 @@ from evu_programs.envs.base import ActionTemplate, EnvSpec, EpisodeStart, StepRe
 from evu_programs.envs.registry import env_names, get_spec, make_env, tasks  # noqa: E402
 from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError, UnknownNameError  # noqa: E402
 from evu_programs.export.export import export  # noqa: E402  (binds `export` to the function)
+from evu_programs.optimize.api import optimize  # noqa: E402  (the function shadows its subpackage)
 from evu_programs.program.agent import EvuProgram  # noqa: E402
 from evu_programs.program.build import build  # noqa: E402
 from evu_programs.program.config import ProgramConfig  # noqa: E402
@@ -62,6 +63,7 @@ __all__ = [
     "get_variant",
     "intervention_steps",
     "make_env",
+    "optimize",
     "register_variant",
     "run",
     "tasks",
