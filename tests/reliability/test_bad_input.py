@@ -110,7 +110,6 @@ def test_malformed_bench_config(tmp_path):
     assert done.stderr.startswith("evu: error: ") and done.stderr.count("\n") == 1, done.stderr
 
 
-@pytest.mark.xfail(strict=True, reason="program loading is rebuilt by opt10: dspy load raises")
 def test_malformed_program_file(tmp_path):
     program = tmp_path / "program.json"
     program.write_text("this is not a saved program")
