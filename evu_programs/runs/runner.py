@@ -6,6 +6,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import subprocess
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
@@ -164,7 +165,7 @@ def run(
     on_start: Callable[[int, int], None] | None = None,
     on_step: StepListener | None = None,
     on_phase: Callable[[str], None] | None = None,
-    progress: bool = False,
+    progress: bool | None = None,
     **options: Any,
 ) -> RunResult:
     """Run a variant (or a built `program`) on a split, writing `out/manifest.json` and
@@ -180,7 +181,11 @@ def run(
 
     Callbacks: `on_start(total, already_done)`, `on_step(StepEvent)` after every env step (from the
     worker threads), `on_episode(EpisodeRecord)` as each episode is stored, `on_phase(message)` for
-    slow starts. `progress=True` shows all of them on stderr (`ProgressDisplay`)."""
+    slow starts. `progress=True` shows all of them on stderr (`ProgressDisplay`), `False` keeps the
+    run quiet; the default shows them when stderr is a terminal and no callback was given."""
+    callbacks_given = any(c is not None for c in (on_episode, on_start, on_step, on_phase))
+    if progress is None:
+        progress = sys.stderr.isatty() and not callbacks_given
     if progress:
         title = variant if isinstance(variant, str) else getattr(variant or program, "name", "run")
         with ProgressDisplay(str(title or "run")) as shown:
