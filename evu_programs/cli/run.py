@@ -33,7 +33,6 @@ def run_command(
     quiet_third_party()
     title = f"{config.variant} on {config.env}/{config.split}"
     with ProgressDisplay(title) as shown:
-        shown.phase("loading the runner (DSPy, LiteLLM)...")
         from evu_programs.runs.metrics import format_summary, summarize
         from evu_programs.runs.runner import run
 

@@ -14,7 +14,15 @@ import dspy
 from evu_programs.errors import EvuError
 from evu_programs.lm.backends import is_local, local_key
 
-__all__ = ["make_lm", "configure_cache", "default_cache_dir", "describe_lm", "is_local", "public_kwargs"]
+__all__ = [
+    "check_model",
+    "make_lm",
+    "configure_cache",
+    "default_cache_dir",
+    "describe_lm",
+    "is_local",
+    "public_kwargs",
+]
 
 _configured: Path | None = None
 _SECRET_KWARGS = {"api_key", "api_base", "base_url", "azure_ad_token", "aws_secret_access_key", "headers"}
@@ -36,6 +44,20 @@ def configure_cache(cache_dir: str | Path | None = None) -> Path:
     dspy.configure_cache(enable_disk_cache=True, enable_memory_cache=True, disk_cache_dir=str(path))
     _configured = path
     return path
+
+
+def check_model(model: str) -> None:
+    """Refuse a model string LiteLLM cannot route (one line); the embedded model always passes."""
+    if is_local(model):
+        return
+    import litellm
+
+    try:
+        litellm.get_llm_provider(model)
+    except Exception:
+        raise EvuError(
+            f"unknown model {model!r}: give a LiteLLM model string such as 'openai/gpt-4o-mini', or 'local'"
+        ) from None
 
 
 def make_lm(
@@ -62,14 +84,7 @@ def make_lm(
 
         extra = {"max_tokens": max_tokens} if max_tokens else {}
         return local_lm(local_key(model), temperature=temperature, **extra, **kwargs)
-    import litellm
-
-    try:
-        litellm.get_llm_provider(model)
-    except Exception as exc:
-        raise EvuError(
-            f"unknown model {model!r}: give a LiteLLM model string such as 'openai/gpt-4o-mini', or 'local'"
-        ) from exc
+    check_model(model)
     if engine not in (None, "auto", "litellm", "lm15"):
         raise EvuError(f"unknown engine {engine!r}; valid: auto, litellm, lm15")
     extra = {"engine": engine} if engine and engine != "auto" else {}

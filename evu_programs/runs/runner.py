@@ -22,7 +22,7 @@ from evu_programs.envs.registry import get_spec
 from evu_programs.envs.registry import tasks as load_tasks
 from evu_programs.errors import EvuError, MissingDataError, UnknownNameError
 from evu_programs.lm.backends import check_backend, is_local
-from evu_programs.lm.configure import configure_cache, describe_lm, make_lm
+from evu_programs.lm.configure import check_model, configure_cache, describe_lm, make_lm
 from evu_programs.lm.local import warm_prompt_cache
 from evu_programs.program.agent import EvuProgram
 from evu_programs.program.build import build
@@ -125,6 +125,30 @@ def _lm_settings(cfg: RunConfig) -> dict[str, Any]:
     return {"engine": cfg.engine, "retries": cfg.retries, "timeout": cfg.timeout}
 
 
+class _Phases:
+    """Phase lines for slow starts only: a phase is announced when it is still running after
+    `delay` seconds, so input refused in the first moments gets its one error line and nothing else."""
+
+    def __init__(self, callback: Callable[[str], None] | None, delay: float = 0.5):
+        self.callback, self.delay = callback, delay
+        self._timers: list[threading.Timer] = []
+
+    def begin(self, message: str) -> threading.Timer | None:
+        if self.callback is None:
+            return None
+        timer = threading.Timer(self.delay, self.callback, (message,))
+        timer.daemon = True
+        self._timers.append(timer)
+        timer.start()
+        return timer
+
+    def cancel_pending(self) -> None:
+        """Drop the phases not announced yet (the run failed, or they ended quickly)."""
+        for timer in self._timers:
+            timer.cancel()
+        self._timers.clear()
+
+
 def _background(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Future:
     """`fn(*args, **kwargs)` in a daemon thread (an exit never waits for it); its future."""
     future: Future = Future()
@@ -197,7 +221,17 @@ def run(
             }
             return run(variant, env, split, out=out, program=program, config=config, model=model,
                        tasks=tasks, resume=resume, **callbacks, **options)  # fmt: skip
-    phase = on_phase or (lambda message: None)
+    phases = _Phases(on_phase)
+    try:
+        return _run(variant, env, split, out, program, config, model, tasks, resume, on_episode, on_start,
+                    on_step, phases, options)  # fmt: skip
+    finally:
+        phases.cancel_pending()
+
+
+def _run(variant, env, split, out, program, config, model, tasks, resume, on_episode, on_start, on_step,  # noqa: ANN001
+         phases: _Phases, options: dict[str, Any]) -> RunResult:  # fmt: skip
+    """`run()` once the callbacks are set up."""
     values, lm = _settings(variant, env, split, program, config, model, options)
     given_lm = lm is not None
     if program is not None:
@@ -218,6 +252,10 @@ def run(
         check_file(cfg.program, variant=cfg.variant, env=spec.name, mode=cfg.mode, adapter=cfg.adapter)
     if cfg.constraint_kind != "none":  # bad input, caught before any server starts
         check_backend(describe_lm(lm)[0] if lm is not None else cfg.model)
+    if lm is None:
+        check_model(cfg.model)
+    if tasks is None and cfg.split_file and not Path(cfg.split_file).is_file():
+        raise MissingDataError(f"split file not found: {cfg.split_file}")
 
     if tasks is None and cfg.split_file is None and cfg.split not in spec.splits:  # before any start
         raise UnknownNameError(f"{spec.name} split", cfg.split, spec.splits)
@@ -240,11 +278,16 @@ def run(
     configure_cache(cfg.cache_dir)
     starting = None
     if lm is None and is_local(cfg.model):  # load the weights while the tasks load
-        phase(f"starting the embedded model {cfg.model} (weights load and server start)...")
+        phases.begin(f"starting the embedded model {cfg.model} (weights load and server start)...")
         starting = _background(make_lm, cfg.model, **_lm_settings(cfg))
-    if tasks is None:
-        phase(f"loading {spec.name} tasks ({cfg.split_file or cfg.split})...")
+    tasks_phase = (
+        phases.begin(f"loading {spec.name} tasks ({cfg.split_file or cfg.split})...")
+        if tasks is None
+        else None
+    )
     chosen_tasks = list(tasks) if tasks is not None else load_tasks(spec, cfg.split, cfg.split_file)
+    if tasks_phase:
+        tasks_phase.cancel()  # announced only when it was slow
     chosen_tasks = chosen_tasks[: cfg.limit] if cfg.limit is not None else chosen_tasks
     if not chosen_tasks:
         raise EvuError(f"no tasks in {spec.name} split {cfg.split!r}")
@@ -259,7 +302,7 @@ def run(
         if cfg.program:
             program.load(cfg.program)
     if is_local(served_of(lm)) and todo:  # the fixed prefix reaches the prompt cache while envs start
-        phase("warming the embedded model's prompt cache with the instructions...")
+        phases.begin("warming the embedded model's prompt cache with the instructions...")
         _background(warm_prompt_cache, lm, program.first_system_message())
     served, lm_kwargs = describe_lm(lm)
     manifest = RunManifest(
@@ -274,7 +317,7 @@ def run(
     )
     stop_cluster = False
     if cfg.backend == "ray":
-        phase(f"connecting to Ray ({cfg.ray_address or 'a new local cluster'})...")
+        phases.begin(f"connecting to Ray ({cfg.ray_address or 'a new local cluster'})...")
         stop_cluster = ray_backend.connect(cfg.ray_address)
         manifest = manifest.model_copy(update={"cluster": ray_backend.cluster_facts()})
         settings = {"cache_dir": cfg.cache_dir, **_lm_settings(cfg)}

@@ -6,13 +6,14 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 import evu_programs as evu
 from evu_programs.program.progress import StepEvent
-from evu_programs.testing.lightenv import LIGHT_SPEC
+from evu_programs.testing.lightenv import LIGHT_SPEC, LightSpec
 from evu_programs.testing.mock_server import MockServer, reply_for
 from evu_programs.testing.scripted import ScriptedLM
 
@@ -36,14 +37,28 @@ def test_every_step_reaches_the_callback_with_its_fields(tmp_path):
             record.task.name
         }
         assert mine[-1].done == record.trajectory[-1].done
-    assert phases == ["loading light tasks (seen)..."]
+    assert phases == []  # the light env's tasks load at once: no slow start to announce
 
 
-def test_progress_true_shows_the_run_on_stderr(tmp_path, capfd):
-    evu.run("react", env=LIGHT_SPEC, split="seen", limit=1, out=tmp_path / "run", model=ScriptedLM(reply_for),
+class SlowLight(LightSpec):
+    """The light env, with a task list that takes a second to load."""
+
+    name = "slow-light"
+
+    @property
+    def instructions_template(self) -> str:
+        return "light/instructions.jinja"
+
+    def tasks(self, split, split_file=None):
+        time.sleep(1.0)
+        return super().tasks(split, split_file)
+
+
+def test_progress_true_shows_slow_phases_and_the_run_on_stderr(tmp_path, capfd):
+    evu.run("react", env=SlowLight(), split="seen", limit=1, out=tmp_path / "run", model=ScriptedLM(reply_for),
             progress=True)  # fmt: skip
     err = capfd.readouterr().err
-    assert "evu: loading light tasks (seen)..." in err and "light/" in err and "success" in err
+    assert "evu: loading slow-light tasks (seen)..." in err and "light/stash/0: success" in err and "step 1/20" in err
 
 
 def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
@@ -57,10 +72,10 @@ def test_phase_lines_and_step_lines_in_a_cli_run(tmp_path):
         done = _cli(
             "--variant", "react", "--limit", "1", "--max-steps", "2", "--model", "openai/mock", "--engine",
             "litellm", "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "run"),
-            env={"OPENAI_API_BASE": server.api_base, "OPENAI_API_KEY": "x"},
+            env={"OPENAI_API_BASE": server.api_base, "OPENAI_API_KEY": "x",
+                 "EVU_CATALOGUE_DIR": str(tmp_path / "catalogue")},  # a cold catalogue: a slow first load
         )  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert "evu: loading the runner (DSPy, LiteLLM)..." in done.stderr
     assert "evu: loading scienceworld tasks (unseen)..." in done.stderr
     assert re.search(r"step 2/2 .+\[(ok|rejected)\]", done.stderr), done.stderr
     assert done.stdout.startswith("success 0/1") or done.stdout.startswith("success 1/1")
@@ -73,9 +88,8 @@ def test_the_embedded_model_starts_while_tasks_load(tmp_path):
                 "--cache-dir", str(tmp_path / "cache"), env={})  # fmt: skip
     assert done.returncode == 0, done.stderr
     lines = [ln for ln in done.stderr.splitlines() if ln.startswith("evu: ")]
-    assert lines[1].startswith("evu: starting the embedded model local:gemma3-270m")
-    assert lines[2] == "evu: loading scienceworld tasks (unseen)..."
-    assert lines[3].startswith("evu: warming the embedded model's prompt cache")
+    assert any(ln.startswith("evu: starting the embedded model local:gemma3-270m") for ln in lines[:2])
+    assert lines[-1].startswith("evu: warming the embedded model's prompt cache"), lines
     manifest = (tmp_path / "run" / "manifest.json").read_text()
     assert '"model": "local:gemma3-270m"' in manifest and '"served_model": "openai/gemma3-270m"' in manifest
 
