@@ -5,7 +5,9 @@ reached through the registry (`evu_programs.envs.registry`)."""
 
 from __future__ import annotations
 
+import json
 from abc import ABC, abstractmethod
+from collections.abc import Hashable, Sequence
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -102,3 +104,15 @@ class EnvSpec(ABC):
     def template_context(self) -> dict[str, Any]:
         """Extra variables for this env's jinja2 templates."""
         return {}
+
+    def prestart(self, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
+        """Start up to `n` envs made with `options` in the background, ahead of `make_env`,
+        the i-th one getting ready for `tasks[i]` where the env can (default: nothing; for
+        envs whose start is slow, e.g. a JVM)."""
+        return None
+
+    def env_key(self, **options: Any) -> Hashable:
+        """Envs with equal keys are interchangeable: an env made by `make_env(**options)` may be
+        kept after an episode and handed to any later program with the same key."""
+        return (type(self).__module__, type(self).__qualname__, self.name,
+                json.dumps(options, sort_keys=True, default=repr))  # fmt: skip

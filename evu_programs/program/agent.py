@@ -77,7 +77,7 @@ class EvuProgram(dspy.Module):
                 if hasattr(self, step.name):
                     raise EvuError(f"step name {step.name!r} clashes with a program attribute")
                 setattr(self, step.name, dspy.Predict(signature))
-        self._envs = EnvPool(lambda: spec.make_env(**(env_options or {})))
+        self._envs = EnvPool.for_spec(spec, env_options)  # envs kept across programs (envpool.KEEPER)
         weakref.finalize(self, self._envs.close)  # at garbage collection or at exit
 
     # -- one decision -------------------------------------------------------------------------

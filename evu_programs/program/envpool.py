@@ -1,33 +1,131 @@
-"""A pool of env instances so one program can play episodes in several threads at once."""
+"""Env instances for programs: leased per episode from one process-wide keeper.
+
+An env start can be slow (a ScienceWorld JVM: seconds), so envs outlive the program and the
+run that started them: after an episode the env goes back to the keeper, which hands it to
+the next episode of any program whose spec and env options have the same `EnvSpec.env_key`
+(the next cell of an `evu bench` grid, the next `evu.run` call, an optimiser's next trial).
+The keeper holds at most `EVU_KEEP_ENVS` idle envs (default 4) in all, closing the least
+recently used beyond that, and closes what it holds at interpreter exit."""
 
 from __future__ import annotations
 
+import atexit
+import os
 import threading
-from collections.abc import Callable, Iterator
+from collections import OrderedDict
+from collections.abc import Callable, Hashable, Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
-from evu_programs.envs.base import TextEnv
+from evu_programs.envs.base import EnvSpec, Task, TextEnv
 
-__all__ = ["EnvPool"]
+__all__ = ["EnvPool", "EnvKeeper", "KEEPER", "prestart_envs", "close_kept_envs"]
+
+
+def _keep_bound() -> int:
+    return max(0, int(os.environ.get("EVU_KEEP_ENVS", "4")))
+
+
+class EnvKeeper:
+    """Idle envs by key, most recently returned last; bounded in total."""
+
+    def __init__(self, bound: int | None = None):
+        self.bound = _keep_bound() if bound is None else bound
+        self._idle: OrderedDict[int, tuple[Hashable, TextEnv]] = OrderedDict()
+        self._lock = threading.Lock()
+        self.made = 0  # envs this keeper had to make (a lease found no idle env)
+
+    def idle(self, key: Hashable) -> int:
+        with self._lock:
+            return sum(k == key for k, _ in self._idle.values())
+
+    def take(self, key: Hashable, factory: Callable[[], TextEnv]) -> TextEnv:
+        """An idle env with `key` (the most recently returned), else a new one from `factory`."""
+        with self._lock:
+            for slot in reversed(self._idle):
+                if self._idle[slot][0] == key:
+                    return self._idle.pop(slot)[1]
+            self.made += 1
+        return factory()
+
+    def give_back(self, key: Hashable, env: TextEnv) -> None:
+        """Keep `env` for a later lease; beyond the bound, close the least recently used."""
+        with self._lock:
+            self._idle[id(env)] = (key, env)
+            extra = []
+            while len(self._idle) > self.bound:
+                extra.append(self._idle.popitem(last=False)[1][1])
+        for old in extra:
+            old.close()
+
+    def close_all(self) -> None:
+        """Close every idle env (leased ones are closed by their pools)."""
+        with self._lock:
+            envs = [env for _, env in self._idle.values()]
+            self._idle.clear()
+        for env in envs:
+            try:
+                env.close()
+            except Exception:  # noqa: BLE001 - at interpreter exit an engine may already be gone
+                pass
+
+
+KEEPER = EnvKeeper()
+atexit.register(KEEPER.close_all)
+
+
+def prestart_envs(spec: EnvSpec, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
+    """Get `n` envs of `spec` ready for a run of `tasks` in the background: idle kept envs
+    count, `spec.prestart` starts the rest (a no-op for envs that start fast)."""
+    missing = n - KEEPER.idle(spec.env_key(**options))
+    if missing > 0:
+        spec.prestart(missing, list(tasks)[n - missing : n], **options)
+
+
+def close_kept_envs() -> None:
+    """Close the envs the keeper holds (e.g. to measure cold starts)."""
+    KEEPER.close_all()
 
 
 class EnvPool:
-    """Leases idle envs (starting one when none is idle); closes them all on close()."""
+    """A program's view of the keeper: leases an env per episode, gives it back after.
 
-    def __init__(self, factory: Callable[[], TextEnv]):
-        self._factory = factory
-        self._idle: list[TextEnv] = []
-        self._all: list[TextEnv] = []
+    Built from a spec (`EnvPool.for_spec`) envs are kept across programs; built from a bare
+    factory they are private to this pool and closed by `close()`."""
+
+    def __init__(
+        self, factory: Callable[[], TextEnv], key: Hashable | None = None, keeper: EnvKeeper = KEEPER
+    ) -> None:
+        self._factory, self._key, self._keeper = factory, key, keeper
+        self._private: list[TextEnv] = []
+        self._used: set[int] = set()  # ids of the envs this pool has leased
         self._lock = threading.Lock()
+
+    @classmethod
+    def for_spec(cls, spec: EnvSpec, options: dict[str, Any] | None = None) -> EnvPool:
+        options = dict(options or {})
+        return cls(lambda: spec.make_env(**options), key=spec.env_key(**options))
+
+    def _take(self) -> TextEnv:
+        if self._key is not None:
+            return self._keeper.take(self._key, self._factory)
+        with self._lock:
+            if self._private:
+                return self._private.pop()
+        return self._factory()
+
+    def _give_back(self, env: TextEnv) -> None:
+        if self._key is not None:
+            self._keeper.give_back(self._key, env)
+        else:
+            with self._lock:
+                self._private.append(env)
 
     @contextmanager
     def lease(self) -> Iterator[TextEnv]:
+        env = self._take()
         with self._lock:
-            env = self._idle.pop() if self._idle else None
-        if env is None:
-            env = self._factory()
-            with self._lock:
-                self._all.append(env)
+            self._used.add(id(env))
         broken = False
         try:
             yield env
@@ -35,20 +133,20 @@ class EnvPool:
             broken = True  # an env that raised mid-episode may be in any state: do not reuse it
             raise
         finally:
-            with self._lock:
-                if broken:
-                    self._all.remove(env)
-                else:
-                    self._idle.append(env)
             if broken:
                 env.close()
+            else:
+                self._give_back(env)
 
     @property
     def size(self) -> int:
-        return len(self._all)
+        """How many distinct envs this pool has leased."""
+        with self._lock:
+            return len(self._used)
 
     def close(self) -> None:
+        """Close the envs private to this pool (kept envs stay with the keeper)."""
         with self._lock:
-            envs, self._all, self._idle = self._all, [], []
+            envs, self._private = self._private, []
         for env in envs:
             env.close()

@@ -6,58 +6,68 @@ that list only when asked."""
 
 from __future__ import annotations
 
-import os
-import threading
 from typing import Any
 
 from evu_programs.envs.base import EpisodeStart, StepResult, Task
+from evu_programs.envs.scienceworld import engines
+from evu_programs.envs.scienceworld.engines import LoadKey
 
 __all__ = ["ScienceWorldTextEnv", "INVALID_MARKERS", "SIMPLIFICATION"]
 
 SIMPLIFICATION = "easy"  # the paper's runs: teleport, open doors and containers
 INVALID_MARKERS = ("No known action matches that input", "Ambiguous request", "Nothing happens")
-_JVM_START = threading.Lock()
-
-
-def _start_engine(jvm_heap: str | None):
-    from scienceworld import ScienceWorldEnv
-
-    with _JVM_START:  # JAVA_TOOL_OPTIONS is read by the JVM at launch; keep it local to this start
-        previous = os.environ.get("JAVA_TOOL_OPTIONS")
-        if jvm_heap:
-            os.environ["JAVA_TOOL_OPTIONS"] = f"-Xmx{jvm_heap}"
-        try:
-            return ScienceWorldEnv("", envStepLimit=10**9)
-        finally:
-            if previous is None:
-                os.environ.pop("JAVA_TOOL_OPTIONS", None)
-            else:
-                os.environ["JAVA_TOOL_OPTIONS"] = previous
 
 
 class ScienceWorldTextEnv:
-    """One ScienceWorld JVM. Success = the task completed with score 100."""
+    """One ScienceWorld JVM. Success = the task completed with score 100.
+
+    The JVM is bound at first use (`engine`), from the background starts of
+    `evu_programs.envs.scienceworld.engines` when there are any. A task load puts the engine in
+    the task's start state, so a reset loads once (the package's `reset()` would load a second
+    time), and not at all when the engine holds that task freshly loaded and not yet played."""
 
     def __init__(self, jvm_heap: str | None = "384m", simplification: str = SIMPLIFICATION):
-        self.engine = _start_engine(jvm_heap)
+        self.jvm_heap = jvm_heap
         self.simplification = simplification
-        self._loaded: tuple[str, int, bool] | None = None
+        self._engine = None
+        self._fresh: LoadKey | None = None  # the task loaded and not stepped since, if any
         self._score = 0.0
 
-    def _load(self, task: Task, gold: bool = False) -> None:
-        self.engine.load(task.name, task.variation, self.simplification, generateGoldPath=gold)
-        self._loaded = (task.name, task.variation, gold)
+    @property
+    def engine(self):  # noqa: ANN201 - scienceworld's ScienceWorldEnv
+        """The JVM behind this env (started, or taken from the background starts, on first use)."""
+        if self._engine is None:
+            self._engine, self._fresh = engines.take(self.jvm_heap)
+        return self._engine
+
+    def _key(self, task: Task) -> LoadKey:
+        return (task.name, int(task.variation), self.simplification)
+
+    def _load(self, key: LoadKey, gold: bool = False) -> None:
+        name, variation, simplification = key
+        engine = self.engine
+        # the server's own load: the package's wrapper adds name and simplification checks (two
+        # more JVM round trips) that a Task built by the spec has passed already
+        engine.server.load(name, variation, simplification, gold)
+        engine.taskName, engine.variationIdx, engine.simplificationStr = name, variation, simplification
+        engine.goldPathGenerated = gold
+        self._fresh = key
 
     def reset(self, task: Task) -> EpisodeStart:
-        if self._loaded is None or self._loaded[:2] != (task.name, task.variation):
-            self._load(task)
-        self.engine.server.reset()
-        self.engine.lastStepScore = 0
+        key = self._key(task)
+        if self._engine is None:
+            self._engine, self._fresh = engines.take(self.jvm_heap, key)
+        if self._fresh != key:
+            self._load(key)
+        self._fresh = None
+        engine = self._engine
+        engine.lastStepScore = 0
         self._score = 0.0
-        observation = self.engine.server.step("look around")
-        return EpisodeStart(goal=self.engine.server.getTaskDescription(), observation=observation)
+        observation = engine.server.step("look around")
+        return EpisodeStart(goal=engine.server.getTaskDescription(), observation=observation)
 
     def step(self, action: str) -> StepResult:
+        self._fresh = None
         server = self.engine.server
         observation = server.step(action)
         score = float(round(100 * server.getScore()))
@@ -78,15 +88,17 @@ class ScienceWorldTextEnv:
 
     def expert_actions(self, task: Task) -> list[str]:
         """The engine's gold path (reloads the task; call reset() afterwards)."""
-        self._load(task, gold=True)
+        self._load(self._key(task), gold=True)  # leaves the task's start state loaded
         return list(self.engine.get_gold_action_sequence())
 
     def close(self) -> None:
-        try:
-            self.engine.close()
-        except Exception:  # the JVM may already be gone at interpreter exit
-            pass
-        self.engine.close = lambda: None  # its __del__ would close (and complain) a second time
+        """Stop the JVM (idempotent)."""
+        engine, self._engine, self._fresh = self._engine, None, None
+        if engine is not None:
+            try:
+                engines.release(engine)
+            except Exception:  # noqa: BLE001 - the JVM may already be gone at interpreter exit
+                pass
 
     def __enter__(self) -> ScienceWorldTextEnv:
         return self

@@ -6,6 +6,7 @@ import atexit
 import json
 import os
 import threading
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -89,10 +90,10 @@ class _Catalogue:
     def _get(self):
         if self._engine is None:
             try:
-                from scienceworld import ScienceWorldEnv
+                from evu_programs.envs.scienceworld.jvm import start_engine
             except ImportError as exc:
                 raise MissingDependencyError("scienceworld is not installed; run: pip install -e .") from exc
-            self._engine = ScienceWorldEnv("", envStepLimit=10**9)
+            self._engine = start_engine()
             atexit.register(self.close)
         return self._engine
 
@@ -143,9 +144,19 @@ class ScienceWorldSpec(EnvSpec):
         self.catalogue = _Catalogue()
 
     def make_env(self, **options: Any):
+        """An env whose JVM is taken, at its first reset, from the background starts (`prestart`)."""
         from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv
 
         return ScienceWorldTextEnv(**options)
+
+    def prestart(self, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
+        """Queue `n` JVM starts in the background, the i-th loading `tasks[i]` once started."""
+        from evu_programs.envs.scienceworld import engines
+        from evu_programs.envs.scienceworld.env import SIMPLIFICATION
+
+        heap = options.get("jvm_heap", "384m")
+        simplification = options.get("simplification", SIMPLIFICATION)
+        engines.prestart(n, heap, [(t.name, int(t.variation), simplification) for t in tasks[:n]])
 
     def task(self, name: str, variation: int, split: str = "") -> Task:
         """A typed task for subtask `name` (any naming) and `variation`."""

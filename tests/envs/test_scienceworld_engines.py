@@ -1,0 +1,205 @@
+"""ScienceWorld engines started ahead of need and kept across runs: results must not change.
+
+The reference ("before") is the scienceworld package's own path: its constructor (JVM with
+default flags), `load()` then `reset()`, `step()`. Ours plays the same gold paths through
+prestarted engines with our JVM flags and the CDS archive, single loads, preloaded tasks and
+envs kept across runs; every score and completion flag must be the same, and every
+observation the same text up to the order in which the engine lists the members of a set.
+That order is the engine's own and not reproducible even on its own path: measured here, eight
+loads of find-plant variation 225 in one JVM listed the three paint cups of the art studio in
+five different orders."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("scienceworld")
+
+from evu_programs.envs.scienceworld import SPEC, engines  # noqa: E402
+from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv  # noqa: E402
+from evu_programs.program.envpool import EnvKeeper, EnvPool, close_kept_envs, prestart_envs  # noqa: E402
+from evu_programs.testing.lightenv import LIGHT_SPEC, make_tasks  # noqa: E402
+
+SUBTASKS = ("find-plant", "chemistry-mix-paint-secondary-color", "lifespan-longest-lived")
+
+
+@pytest.fixture(autouse=True)
+def _no_engines_left():
+    yield
+    close_kept_envs()
+    engines.shutdown()
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """Gold paths and trajectories from the package's own engine and API."""
+    from scienceworld import ScienceWorldEnv
+
+    tasks = [next(t for t in SPEC.tasks("unseen") if t.name == name) for name in SUBTASKS]
+    env = ScienceWorldEnv("", envStepLimit=10**9)
+    found = {}
+    try:
+        for task in tasks:
+            env.load(task.name, task.variation, "easy", generateGoldPath=True)
+            gold = list(env.get_gold_action_sequence())[: task.max_steps]
+            env.load(task.name, task.variation, "easy")
+            observation, _ = env.reset()
+            steps = []
+            for action in gold:
+                obs, _, completed, info = env.step(action)
+                steps.append((canonical(obs), float(info["score"]), bool(completed)))
+            found[task.id] = (task, gold, (env.get_task_description(), canonical(observation)), steps)
+    finally:
+        env.close()
+        env.close = lambda: None
+    return found
+
+
+def canonical(observation: str) -> list[str]:
+    """The observation's pieces (lines, list items) in sorted order."""
+    return sorted(p.strip() for p in re.split(r"[\n\t,]|\band\b", observation) if p.strip())
+
+
+def play(env, task, gold):  # noqa: ANN001, ANN201
+    start = env.reset(task)
+    steps = [env.step(a) for a in gold]
+    trajectory = [(canonical(s.observation), s.score, s.done) for s in steps]
+    return (start.goal, canonical(start.observation)), trajectory
+
+
+def counting_loads(env: ScienceWorldTextEnv) -> list:
+    calls: list = []
+    original = env._load
+
+    def load(key, gold=False):  # noqa: ANN001
+        calls.append((key, gold))
+        original(key, gold)
+
+    env._load = load
+    return calls
+
+
+def test_same_trajectories_through_prestarted_kept_engines(reference) -> None:
+    (first, gold1, start1, steps1), (second, gold2, start2, steps2), (third, gold3, start3, steps3) = (
+        reference.values()
+    )
+    before = engines.stats()["started"]
+    SPEC.prestart(2, [second, first])  # two background starts, loading `second` and `first`
+    env = SPEC.make_env()
+    loads = counting_loads(env)
+
+    assert play(env, first, gold1) == (start1, steps1)  # the engine that preloaded `first`
+    assert loads == [] and steps1[-1][1] == 100
+    assert "-XX:TieredStopAtLevel=1" in env.engine.java_options
+    assert play(env, second, gold2) == (start2, steps2)  # a new task: one load
+    assert play(env, first, gold1) == (start1, steps1)  # the same variation again: one load
+    assert [key[:2] for key, _ in loads] == [(second.name, second.variation), (first.name, first.variation)]
+    assert env.expert_actions(third)[: third.max_steps] == gold3
+    assert play(env, third, gold3) == (start3, steps3)  # the gold load left the start state
+    assert len(loads) == 3 and engines.stats()["started"] - before == 2
+    env.close()
+
+
+def test_runs_share_engines_one_start_per_worker(reference, tmp_path: Path) -> None:
+    """A 3-cell bench grid at one worker starts one JVM; episodes match the package's."""
+    import evu_programs as evu
+    from evu_programs.runs.bench import load_config, run_bench
+    from evu_programs.testing.scripted import ScriptedLM, gold_responder
+
+    task, gold, start, steps = next(iter(reference.values()))
+    (tmp_path / "one.json").write_text(json.dumps([[task.name, task.variation]]))
+    (tmp_path / "grid.toml").write_text(
+        'name = "g"\nenvs = ["scienceworld"]\nsplits = ["unseen"]\n'
+        'variants = ["nothinking", "react", "react+evu"]\n'
+        '[run]\nworkers = 1\nenv_options = {jvm_heap = "320m"}\n'
+        '[split_files.scienceworld]\nunseen = "one.json"\n'
+    )
+
+    class PerCellGold(ScriptedLM):  # each cell replays the gold path from its first step
+        def __init__(self) -> None:
+            super().__init__(self.respond)
+            self.replies = {}
+
+        def respond(self, messages):  # noqa: ANN001, ANN201
+            key = messages[0]["content"]
+            self.replies.setdefault(key, gold_responder(gold))
+            return self.replies[key](messages)
+
+    before = engines.stats()["started"]
+    outcome = run_bench(load_config(tmp_path / "grid.toml"), tmp_path / "out", model=PerCellGold())
+    assert not outcome.failed and outcome.episode_errors == 0 and len(outcome.runs) == 3
+    assert engines.stats()["started"] - before == 1
+    for run_dir in outcome.runs:
+        line = (run_dir / "episodes.jsonl").read_text().splitlines()[0]
+        record = evu.EpisodeRecord.model_validate_json(line)
+        assert record.success and record.score == 100
+        played = [(canonical(s.observation), s.score) for s in record.trajectory]
+        assert played == [(o, sc) for o, sc, _ in steps]
+
+
+def test_cds_archive_written_once_then_used(tmp_path: Path, monkeypatch) -> None:
+    from evu_programs.envs.scienceworld.jvm import Engine, archive_file
+
+    monkeypatch.setenv("EVU_CATALOGUE_DIR", str(tmp_path))
+    assert not archive_file().exists()
+    observations = []
+    for expected in ("-XX:ArchiveClassesAtExit=", "-XX:SharedArchiveFile=", "-XX:SharedArchiveFile="):
+        engine = Engine("256m")
+        assert any(o.startswith(expected) for o in engine.java_options)
+        engine.server.load("find-plant", 3, "easy", False)
+        observations.append(engine.server.step("look around"))
+        engine.close()
+        assert archive_file().is_file() and not list(tmp_path.glob("*.building"))
+        archive_file().chmod(0o644)
+        if len(observations) == 2:  # a damaged archive must only cost speed
+            archive_file().write_bytes(b"not an archive" * 100)
+    assert observations[0] == observations[1] == observations[2]
+
+
+def test_prestart_counts_kept_envs_and_is_bounded(monkeypatch) -> None:
+    monkeypatch.setenv("EVU_SW_MAX_ENGINES", "1")
+    assert engines.prestart(3, "256m") == 1  # bounded
+    assert engines.prestart(1, "256m") == 0
+    engines.shutdown()
+    assert engines.stats()["queued"] == 0
+
+    started = []
+    monkeypatch.setattr(LIGHT_SPEC.__class__, "prestart", lambda self, n, tasks=(), **o: started.append(n),
+                        raising=False)  # fmt: skip
+    pool = EnvPool.for_spec(LIGHT_SPEC)
+    with pool.lease():
+        pass
+    prestart_envs(LIGHT_SPEC, 3, make_tasks(3))
+    assert started == [2]  # one idle kept env counts
+
+
+def test_keeper_reuses_by_key_bounds_and_drops_broken() -> None:
+    keeper = EnvKeeper(bound=2)
+    made = []
+
+    def factory():  # noqa: ANN202
+        made.append(LIGHT_SPEC.make_env())
+        return made[-1]
+
+    task = make_tasks(1)[0]
+    a = EnvPool(factory, key="a", keeper=keeper)
+    with a.lease() as first:
+        with a.lease() as second:
+            assert first is not second
+            first.reset(task), second.reset(task)
+    with a.lease() as again:
+        assert again is first  # the most recently returned (the outer lease ended last)
+    b = EnvPool(factory, key="b", keeper=keeper)
+    with b.lease() as other:
+        assert other not in (first, second)
+    assert keeper.idle("a") == 1 and keeper.idle("b") == 1  # bound 2: the oldest was closed
+    assert second._state is None and first._state is not None
+    with pytest.raises(RuntimeError), a.lease() as broken:
+        broken.reset(task)
+        raise RuntimeError("mid-episode")
+    assert keeper.idle("a") == 0 and broken._state is None and len(made) == 3
+    keeper.close_all()
