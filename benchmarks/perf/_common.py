@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import statistics
 import sys
@@ -23,7 +24,7 @@ import dspy  # noqa: E402
 from evu_programs.envs.base import EnvSpec  # noqa: E402
 
 __all__ = ["ROOT", "mock_lm", "stopwatch", "median", "slope", "print_table", "sw_available", "EnvTimer",
-           "TimedSpec"]  # fmt: skip
+           "TimedSpec", "fresh_envs", "prestart", "engine_starts", "load_note"]  # fmt: skip
 
 
 def mock_lm(api_base: str, cache: bool = False, engine: str = "auto") -> dspy.BaseLM:
@@ -82,6 +83,45 @@ def sw_available() -> bool:
     except ImportError:
         return False
     return shutil.which("java") is not None
+
+
+def fresh_envs() -> None:
+    """Close the envs kept from earlier runs and any queued engine starts, so that the next run
+    starts its engines cold (no-op on a tree without an env keeper)."""
+    try:
+        from evu_programs.program.envpool import close_kept_envs
+    except ImportError:
+        return
+    close_kept_envs()
+    if sw_available():
+        from evu_programs.envs.scienceworld import engines
+
+        engines.shutdown()
+
+
+def prestart(spec: EnvSpec, n: int, tasks: Sequence[Any], **options: Any) -> None:
+    """Start the run's envs in the background, as `evu.run` does at its start (no-op on a tree
+    without the hook)."""
+    try:
+        from evu_programs.program.envpool import prestart_envs
+    except ImportError:
+        return
+    prestart_envs(spec, n, tasks, **options)
+
+
+def engine_starts() -> int | None:
+    """ScienceWorld JVM starts so far in this process (None on a tree that does not count them)."""
+    try:
+        from evu_programs.envs.scienceworld import engines
+    except ImportError:
+        return None
+    return engines.stats()["started"]
+
+
+def load_note() -> str:
+    """The machine's load, to print beside figures measured on shared cores."""
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.1f} (1 min), {five:.1f} (5 min) on {os.cpu_count()} cores"
 
 
 class EnvTimer:
@@ -150,6 +190,14 @@ class TimedSpec(EnvSpec):
 
     def tasks(self, split: str, split_file: Path | None = None) -> list:
         return self.inner.tasks(split, split_file)
+
+    def prestart(self, n: int, tasks: Sequence[Any] = (), **options: Any) -> None:
+        if hasattr(self.inner, "prestart"):  # older trees' specs have no prestart
+            self.inner.prestart(n, tasks, **options)
+
+    def env_key(self, **options: Any) -> Any:
+        # kept envs report to the timer of the spec that made them: one key per TimedSpec
+        return ("timed", id(self), json.dumps(options, sort_keys=True, default=repr))
 
     def action_templates(self) -> list:
         return self.inner.action_templates()

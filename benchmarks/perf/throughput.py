@@ -14,7 +14,18 @@ import tempfile
 from pathlib import Path
 
 import _common  # noqa: F401 - sets paths and the LiteLLM env before dspy is imported
-from _common import EnvTimer, TimedSpec, mock_lm, print_table, stopwatch, sw_available
+from _common import (
+    EnvTimer,
+    TimedSpec,
+    engine_starts,
+    fresh_envs,
+    load_note,
+    mock_lm,
+    prestart,
+    print_table,
+    stopwatch,
+    sw_available,
+)
 
 import evu_programs as evu
 from evu_programs.testing.lightenv import LIGHT_SPEC, make_tasks
@@ -23,16 +34,22 @@ from evu_programs.testing.mock_server import MockServer
 #: Episodes per worker, the same at every worker count, so the end-of-run tail (workers idle
 #: while the last episodes finish) weighs the same in each row.
 EPISODES_PER_WORKER = 24
-WORKERS = (1, 4, 16)
 
 
-def measure(variant: str, spec, tasks, workers: int, lm, latency: float, out: Path, **kw) -> list:  # noqa: ANN001
+def measure(variant: str, spec, tasks, workers: int, lm, latency: float, out: Path, early: bool = False,
+            **kw) -> list:  # noqa: ANN001  # fmt: skip
+    """One run; `early` starts its envs in the background at the start of the clock, where
+    `evu.run` starts them (a no-op for the light env)."""
     timer = EnvTimer()
+    timed = TimedSpec(spec, timer)
     run = evu.run  # the runner is imported before the clock starts
+    starts = engine_starts()
     with stopwatch() as elapsed:
-        result = run(variant, env=TimedSpec(spec, timer), split="bench", out=out, model=lm, tasks=tasks,
-                     workers=workers, **kw)  # fmt: skip
+        if early:
+            prestart(timed, workers, tasks, **kw.get("env_options", {}))
+        result = run(variant, env=timed, split="bench", out=out, model=lm, tasks=tasks, workers=workers, **kw)
     wall = elapsed()
+    jvms = engine_starts() - starts if starts is not None else "-"
     calls = sum(r.lm_calls for r in result.records)
     longest = max(r.lm_calls for r in result.records) * latency  # no schedule beats the longest episode
     ideal = calls * latency / workers
@@ -41,7 +58,7 @@ def measure(variant: str, spec, tasks, workers: int, lm, latency: float, out: Pa
     per_call_ms = 1000 * sum(r.lm_latency_s for r in result.records) / calls  # as the LM call sees it
     fixed = (timer.seconds["start"] + timer.seconds["reset"]) / workers  # env start + task loads, per worker
     return [workers, len(tasks), calls, wall, ideal, ideal / wall, max(ideal, longest) / wall, fixed,
-            ideal / (wall - fixed), busy, per_call_ms, errors]  # fmt: skip
+            ideal / (wall - fixed), busy, per_call_ms, jvms, errors]  # fmt: skip
 
 
 def main() -> None:
@@ -52,32 +69,53 @@ def main() -> None:
     parser.add_argument("--sw-workers", default="1,4", help="ScienceWorld worker counts ('' to skip)")
     parser.add_argument("--sw-episodes-per-worker", type=int, default=3)
     parser.add_argument("--sw-max-steps", type=int, default=10)
+    parser.add_argument("--light-workers", default="1,4,16", help="light env worker counts ('' to skip)")
     args = parser.parse_args()
     header = ["workers", "episodes", "LM calls", "wall s", "ideal s", "ideal/wall", "bound/wall",
-              "env fixed s", "ideal/(wall-fixed)", "busy", "ms/call", "errors"]  # fmt: skip
+              "env fixed s", "ideal/(wall-fixed)", "busy", "ms/call", "JVM starts", "errors"]  # fmt: skip
+    print(load_note())
     with MockServer(latency=args.latency, process=True, max_seconds=1800) as server, \
             tempfile.TemporaryDirectory() as tmp:  # fmt: skip
         lm = mock_lm(server.api_base, cache=False, engine=args.engine)
         evu.run(args.variant, env=LIGHT_SPEC, split="bench", out=Path(tmp) / "warm", model=lm,
                 tasks=make_tasks(2, 9000), workers=1)  # warm-up: imports, first connection  # fmt: skip
+        light_workers = [int(w) for w in args.light_workers.split(",") if w.strip()]
         rows = [measure(args.variant, LIGHT_SPEC, make_tasks(w * EPISODES_PER_WORKER), w, lm, args.latency,
-                        Path(tmp) / f"light-{w}") for w in WORKERS]  # fmt: skip
+                        Path(tmp) / f"light-{w}") for w in light_workers]  # fmt: skip
         ms = args.latency * 1000
-        title = f"throughput, light env, {args.variant}, {ms:.0f} ms latency, engine {args.engine}"
-        print_table(title, header, rows)
+        if rows:
+            print_table(f"throughput, light env, {args.variant}, {ms:.0f} ms latency, engine {args.engine}",
+                        header, rows)  # fmt: skip
 
         sw_workers = [int(w) for w in args.sw_workers.split(",") if w.strip()]
         if sw_workers and sw_available():
             sw_tasks = evu.tasks("scienceworld", "unseen")[::10]  # one variation per subtask
             sw_rows = []
             for w in sw_workers:
-                tasks = sw_tasks[: w * args.sw_episodes_per_worker]
-                sw_rows.append(measure(args.variant, evu.get_spec("scienceworld"), tasks, w, lm, args.latency,
-                                       Path(tmp) / f"sw-{w}", max_steps=args.sw_max_steps))  # fmt: skip
-            print_table(f"throughput, ScienceWorld (max {args.sw_max_steps} steps, JVM start and task load "
-                        f"included), {args.variant}", header, sw_rows)  # fmt: skip
+                for early in (False, True):
+                    fresh_envs()  # every row starts its JVMs inside its own clock
+                    tasks = sw_tasks[: w * args.sw_episodes_per_worker]
+                    row = measure(
+                        args.variant,
+                        evu.get_spec("scienceworld"),
+                        tasks,
+                        w,
+                        lm,
+                        args.latency,
+                        Path(tmp) / f"sw-{w}-{early}",
+                        early=early,
+                        max_steps=args.sw_max_steps,
+                    )
+                    sw_rows.append([("prestart" if early else "on demand"), *row])  # fmt: skip
+            fresh_envs()
+            print_table(f"throughput, ScienceWorld (max {args.sw_max_steps} steps, JVM starts and task loads "
+                        f"inside the clock), {args.variant}", ["engines", *header], sw_rows)  # fmt: skip
+            print(load_note())
     print(
-        "\nideal = LM calls x latency / workers; bound = max(ideal, longest episode's calls x latency);"
+        "\nengines: on demand = each env starts its JVM at its first reset; prestart = the run's JVMs"
+        " queued\nin the background (staggered) when the clock starts, where evu.run starts them;"
+        " every row starts cold\nideal = LM calls x latency / workers;"
+        " bound = max(ideal, longest episode's calls x latency);"
         "\nenv fixed = env starts (JVMs) + resets (task loads) per worker, which overlapping LM calls"
         " cannot hide;\nbusy = time workers spent in episodes / (workers x wall); ms/call = LM call time"
         " as DSPy sees it"

@@ -75,11 +75,12 @@ atexit.register(KEEPER.close_all)
 
 
 def prestart_envs(spec: EnvSpec, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
-    """Get `n` envs of `spec` ready for a run of `tasks` in the background: idle kept envs
-    count, `spec.prestart` starts the rest (a no-op for envs that start fast)."""
-    missing = n - KEEPER.idle(spec.env_key(**options))
-    if missing > 0:
-        spec.prestart(missing, list(tasks)[n - missing : n], **options)
+    """Get `n` envs of `spec` ready in the background for a run of `tasks` (in play order):
+    idle kept envs count (they take the first tasks), `spec.prestart` starts the rest and may
+    prepare the later tasks (a no-op for envs that start fast). Call it as early as the tasks
+    and the worker count are known."""
+    kept = KEEPER.idle(spec.env_key(**options))
+    spec.prestart(max(0, n - kept), list(tasks)[kept:], **options)
 
 
 def close_kept_envs() -> None:

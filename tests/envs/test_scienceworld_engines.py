@@ -104,6 +104,20 @@ def test_same_trajectories_through_prestarted_kept_engines(reference) -> None:
     env.close()
 
 
+def test_a_spare_engine_loads_the_next_tasks_ahead(reference) -> None:
+    """One worker, one spare: every reset finds its task loaded, results unchanged."""
+    before = engines.stats()["started"]
+    tasks = [task for task, *_ in reference.values()]
+    SPEC.prestart(1, tasks)  # one start (loading the first task) and one spare
+    env = SPEC.make_env()
+    loads = counting_loads(env)
+    for task, gold, start, steps in reference.values():
+        assert play(env, task, gold) == (start, steps)
+    assert loads == []  # every load happened in the background
+    assert engines.stats()["started"] - before == 2 and engines.stats()["spares"] == 1
+    env.close()
+
+
 def test_runs_share_engines_one_start_per_worker(reference, tmp_path: Path) -> None:
     """A 3-cell bench grid at one worker starts one JVM; episodes match the package's."""
     import evu_programs as evu

@@ -1,12 +1,18 @@
-"""ScienceWorld engines started ahead of need, one after another, in the background.
+"""ScienceWorld engines started ahead of need, and task loads done ahead of need.
 
-`prestart(n)` queues `n` JVM starts on a starter thread (at most `EVU_SW_START_CONCURRENCY`
-at a time, default 1, so that starts do not all compete for the cores at once), each
-optionally loading the task it will first play. An env asks for its engine with `take()` at
-its first reset: it gets a queued start (preferring one that loaded its task; waiting for it
-if it is still starting), else it starts one itself. Engines come back through the env that
-holds them, which the program layer keeps across runs (`evu_programs.program.envpool`); this
-module only counts them (`stats()`), so that no more than `max_engines()` are ever queued."""
+`prestart(n, loads=...)` queues `n` JVM starts on a starter thread (at most
+`EVU_SW_START_CONCURRENCY` at a time, default 1, so that starts do not all compete for the
+cores at once), the i-th loading the task it will first play. An env asks for its engine with
+`take()` at its first reset: it gets a queued start (preferring one that loaded its task;
+waiting for it if it is still starting), else it starts one itself.
+
+Spare engines (`spares=`, while fewer than `max_engines()` are alive) take task loads off the
+critical path: a spare loads the run's next planned task in the background, and an env that
+resets to that task trades its engine for the spare (`swap`), whose old engine then loads the
+next planned task. The plan is the run's task list in order; each reset crosses its task off.
+
+Engines held by envs come back through those envs, which the program layer keeps across runs
+(`evu_programs.program.envpool`); this module counts every engine alive (`stats()`)."""
 
 from __future__ import annotations
 
@@ -18,14 +24,15 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["prestart", "take", "release", "shutdown", "stats", "max_engines", "LoadKey"]
+__all__ = ["prestart", "take", "swap", "reached", "load", "release", "shutdown", "stats", "max_engines",
+           "LoadKey"]  # fmt: skip
 
 #: (task name, variation, simplification) of a task load
 LoadKey = tuple[str, int, str]
 
 
 def max_engines() -> int:
-    """The most engines queued ahead of need (`EVU_SW_MAX_ENGINES`, default 4)."""
+    """The most engines alive that this module starts ahead of need (`EVU_SW_MAX_ENGINES`, 4)."""
     return max(1, int(os.environ.get("EVU_SW_MAX_ENGINES", "4")))
 
 
@@ -33,67 +40,129 @@ def _concurrency() -> int:
     return max(1, int(os.environ.get("EVU_SW_START_CONCURRENCY", "1")))
 
 
+def load(engine: Any, key: LoadKey, gold: bool = False) -> Any:
+    """Put `engine` in the start state of task `key` with one server load (the package's
+    `load()` adds name and simplification checks, two more JVM round trips, that a task built
+    by the spec has passed already; its `reset()` would load a second time)."""
+    name, variation, simplification = key
+    engine.server.load(name, variation, simplification, gold)
+    engine.taskName, engine.variationIdx, engine.simplificationStr = name, variation, simplification
+    engine.goldPathGenerated = gold
+    engine.lastStepScore = 0
+    return engine
+
+
 @dataclass
-class _Queued:
+class _Pending:
+    """An engine on its way: starting (a queued start) or loading (a spare)."""
+
     heap: str | None
-    load: LoadKey | None
+    key: LoadKey | None  # the task it holds freshly loaded once `future` is done
     future: Future = field(default_factory=Future)
 
 
-class _Starter:
-    """The process-wide queue of engine starts."""
-
+class _Engines:
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._queued: list[_Queued] = []
+        self._queued: list[_Pending] = []  # starts no env has taken
+        self._spares: list[_Pending] = []
+        self._plan: list[LoadKey] = []
         self._pool: ThreadPoolExecutor | None = None
         self._live: set[Any] = set()
-        self.started = 0  # JVM starts in this process, queued or not
+        self.started = 0  # JVM starts in this process
 
-    def _start(self, heap: str | None, load: LoadKey | None):  # noqa: ANN202
+    # -- background work -------------------------------------------------------------------
+    def _submit(self, item: _Pending, work) -> None:  # noqa: ANN001
+        def run() -> None:
+            if item.future.set_running_or_notify_cancel():
+                try:
+                    item.future.set_result(work())
+                except BaseException as exc:  # noqa: BLE001 - handed to whoever waits for it
+                    item.future.set_exception(exc)
+
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(_concurrency(), thread_name_prefix="sw-engine")
+        self._pool.submit(run)
+
+    def _start(self, heap: str | None, key: LoadKey | None = None) -> Any:
         from evu_programs.envs.scienceworld.jvm import start_engine
 
         engine = start_engine(heap)
         with self._lock:
             self.started += 1
             self._live.add(engine)
-        if load is not None:
-            name, variation, simplification = load
-            engine.server.load(name, variation, simplification, False)
-        return engine
+        return load(engine, key) if key is not None else engine
 
-    def _run(self, item: _Queued) -> None:
-        if item.future.set_running_or_notify_cancel():
-            try:
-                item.future.set_result(self._start(item.heap, item.load))
-            except BaseException as exc:  # noqa: BLE001 - handed to whoever takes it
-                item.future.set_exception(exc)
+    def _next_planned(self) -> LoadKey | None:
+        """The first planned task no queued start or spare holds (call with the lock held)."""
+        held = {p.key for p in self._queued + self._spares}
+        return next((k for k in self._plan if k not in held), None)
 
-    def prestart(self, n: int, heap: str | None, loads: Sequence[LoadKey | None] = ()) -> int:
+    def _spare_up(self, heap: str | None, engine: Any | None) -> None:
+        """Make `engine` (or a new start when None) a spare loading the next planned task
+        (call with the lock held)."""
+        key = self._next_planned()
+        item = _Pending(heap, key)
+        self._spares.append(item)
+        if engine is None:
+            self._submit(item, lambda: self._start(heap, key))
+        elif key is not None:
+            self._submit(item, lambda: load(engine, key))
+        else:
+            item.future.set_result(engine)
+
+    # -- API -------------------------------------------------------------------------------
+    def prestart(self, n: int, heap: str | None, loads: Sequence[LoadKey], spares: int) -> int:
         with self._lock:
-            room = max_engines() - len(self._queued)
-            items = [_Queued(heap, loads[i] if i < len(loads) else None) for i in range(min(n, room))]
+            starting = sum(not p.future.done() for p in self._queued + self._spares)
+            room = max_engines() - len(self._live) - starting
+            count = max(0, min(n, room))
+            items = [_Pending(heap, loads[i] if i < len(loads) else None) for i in range(count)]
+            self._plan = list(loads[count:])
             self._queued += items
-            if items and self._pool is None:
-                self._pool = ThreadPoolExecutor(_concurrency(), thread_name_prefix="sw-engine-start")
             for item in items:
-                self._pool.submit(self._run, item)
+                self._submit(item, lambda item=item: self._start(item.heap, item.key))
+            for spare in self._spares:  # spares left from an earlier run: on to this run's tasks
+                if spare.heap == heap and spare.future.done() and spare.key not in self._plan:
+                    self._spares.remove(spare)
+                    self._spare_up(heap, spare.future.result())
+                    break
+            have = sum(s.heap == heap for s in self._spares)
+            for _ in range(max(0, min(spares - have, room - len(items)))):
+                self._spare_up(heap, None)
         return len(items)
 
-    def take(self, heap: str | None, load: LoadKey | None = None):  # noqa: ANN202
-        """(engine, the task it has loaded and not played yet, or None)."""
+    def take(self, heap: str | None, key: LoadKey | None) -> tuple[Any, LoadKey | None]:
         with self._lock:
-            mine = [q for q in self._queued if q.heap == heap]
-            # a queued start that loads this task, else the one closest to being ready
-            item = next((q for q in mine if load is not None and q.load == load), mine[0] if mine else None)
+            mine = [p for p in self._queued if p.heap == heap]
+            item = next((p for p in mine if key is not None and p.key == key), mine[0] if mine else None)
             if item is not None:
                 self._queued.remove(item)
         if item is not None:
             try:
-                return item.future.result(), item.load
-            except Exception:  # noqa: BLE001 - a failed queued start: try once more, here
+                return item.future.result(), item.key
+            except Exception:  # noqa: BLE001 - a failed background start: try once more, here
                 pass
-        return self._start(heap, None), None
+        return self._start(heap), None
+
+    def reached(self, key: LoadKey) -> None:
+        with self._lock:
+            if key in self._plan:
+                self._plan.remove(key)
+
+    def swap(self, engine: Any, heap: str | None, key: LoadKey) -> Any | None:
+        with self._lock:
+            spare = next((s for s in self._spares if s.heap == heap and s.key == key), None)
+            if spare is None:
+                return None
+            self._spares.remove(spare)
+        try:
+            fresh = spare.future.result()
+        except Exception:  # noqa: BLE001 - the spare died: the env loads on its own engine
+            return None
+        with self._lock:
+            self._spare_up(heap, engine)
+        return fresh
 
     def forget(self, engine: Any) -> None:
         with self._lock:
@@ -101,12 +170,12 @@ class _Starter:
 
     def stats(self) -> dict[str, int]:
         with self._lock:
-            return {"started": self.started, "alive": len(self._live), "queued": len(self._queued)}
+            return {"started": self.started, "alive": len(self._live), "queued": len(self._queued),
+                    "spares": len(self._spares)}  # fmt: skip
 
     def shutdown(self) -> None:
-        """Stop queued engines nobody took (engines held by envs are closed by their env)."""
         with self._lock:
-            items, self._queued = self._queued, []
+            items, self._queued, self._spares, self._plan = self._queued + self._spares, [], [], []
         for item in items:
             if item.future.cancel():
                 continue
@@ -114,24 +183,35 @@ class _Starter:
                 engine = item.future.result()
             except Exception:  # noqa: BLE001
                 continue
-            engine.close()
-            self.forget(engine)
+            release(engine)
 
 
-_STARTER = _Starter()
-atexit.register(_STARTER.shutdown)
+_ENGINES = _Engines()
+atexit.register(_ENGINES.shutdown)
 
 
-def prestart(n: int, heap: str | None = "384m", loads: Sequence[LoadKey | None] = ()) -> int:
-    """Queue up to `n` engine starts in the background (capped at `max_engines()` queued);
-    `loads[i]` is the task the i-th engine loads once started. Returns how many were queued."""
-    return _STARTER.prestart(n, heap, loads) if n > 0 else 0
+def prestart(n: int, heap: str | None = "384m", loads: Sequence[LoadKey] = (), spares: int = 0) -> int:
+    """Queue up to `n` engine starts in the background, the i-th loading `loads[i]`; keep up to
+    `spares` spare engines loading the later `loads` ahead of their resets. Never more than
+    `max_engines()` engines alive. Returns how many starts were queued."""
+    return _ENGINES.prestart(max(0, n), heap, list(loads), spares)
 
 
-def take(heap: str | None = "384m", load: LoadKey | None = None):  # noqa: ANN201
+def take(heap: str | None = "384m", key: LoadKey | None = None) -> tuple[Any, LoadKey | None]:
     """An engine for an env: a queued one (waiting for it if needed) or a new one; returns
-    (engine, the task it has freshly loaded or None)."""
-    return _STARTER.take(heap, load)
+    (engine, the task it holds freshly loaded or None)."""
+    return _ENGINES.take(heap, key)
+
+
+def swap(engine: Any, heap: str | None, key: LoadKey) -> Any | None:
+    """At a reset to `key`: a spare engine holding `key` freshly loaded, in exchange for
+    `engine` (which becomes a spare); None when no spare holds it."""
+    return _ENGINES.swap(engine, heap, key)
+
+
+def reached(key: LoadKey) -> None:
+    """An env resets to `key`: cross it off the plan (call before `take` and `swap`)."""
+    _ENGINES.reached(key)
 
 
 def release(engine: Any) -> None:
@@ -139,14 +219,14 @@ def release(engine: Any) -> None:
     try:
         engine.close()
     finally:
-        _STARTER.forget(engine)
+        _ENGINES.forget(engine)
 
 
 def stats() -> dict[str, int]:
-    """JVM starts in this process, engines alive, and queued starts not yet taken."""
-    return _STARTER.stats()
+    """JVM starts in this process; engines alive; queued starts and spares."""
+    return _ENGINES.stats()
 
 
 def shutdown() -> None:
-    """Stop the queued engines that no env took."""
-    _STARTER.shutdown()
+    """Stop the queued engines and spares that no env holds."""
+    _ENGINES.shutdown()

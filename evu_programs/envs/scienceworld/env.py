@@ -22,9 +22,10 @@ class ScienceWorldTextEnv:
     """One ScienceWorld JVM. Success = the task completed with score 100.
 
     The JVM is bound at first use (`engine`), from the background starts of
-    `evu_programs.envs.scienceworld.engines` when there are any. A task load puts the engine in
-    the task's start state, so a reset loads once (the package's `reset()` would load a second
-    time), and not at all when the engine holds that task freshly loaded and not yet played."""
+    `evu_programs.envs.scienceworld.engines` when there are any. A reset loads the task once
+    (the package's `reset()` would load a second time), and not at all when the engine holds
+    the task freshly loaded and not yet played, or when a spare engine does (then the env
+    trades its engine for the spare)."""
 
     def __init__(self, jvm_heap: str | None = "384m", simplification: str = SIMPLIFICATION):
         self.jvm_heap = jvm_heap
@@ -44,21 +45,20 @@ class ScienceWorldTextEnv:
         return (task.name, int(task.variation), self.simplification)
 
     def _load(self, key: LoadKey, gold: bool = False) -> None:
-        name, variation, simplification = key
-        engine = self.engine
-        # the server's own load: the package's wrapper adds name and simplification checks (two
-        # more JVM round trips) that a Task built by the spec has passed already
-        engine.server.load(name, variation, simplification, gold)
-        engine.taskName, engine.variationIdx, engine.simplificationStr = name, variation, simplification
-        engine.goldPathGenerated = gold
+        engines.load(self.engine, key, gold)
         self._fresh = key
 
     def reset(self, task: Task) -> EpisodeStart:
         key = self._key(task)
+        engines.reached(key)
         if self._engine is None:
             self._engine, self._fresh = engines.take(self.jvm_heap, key)
         if self._fresh != key:
-            self._load(key)
+            traded = engines.swap(self._engine, self.jvm_heap, key)  # a spare engine that loaded it
+            if traded is None:
+                self._load(key)
+            else:
+                self._engine = traded
         self._fresh = None
         engine = self._engine
         engine.lastStepScore = 0

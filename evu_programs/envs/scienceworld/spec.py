@@ -150,13 +150,17 @@ class ScienceWorldSpec(EnvSpec):
         return ScienceWorldTextEnv(**options)
 
     def prestart(self, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
-        """Queue `n` JVM starts in the background, the i-th loading `tasks[i]` once started."""
+        """Queue `n` JVM starts in the background, the i-th loading `tasks[i]` once started,
+        and `EVU_SW_SPARE_ENGINES` (default 1) spares that load the later tasks ahead of
+        their resets, within `engines.max_engines()` alive."""
         from evu_programs.envs.scienceworld import engines
         from evu_programs.envs.scienceworld.env import SIMPLIFICATION
 
         heap = options.get("jvm_heap", "384m")
         simplification = options.get("simplification", SIMPLIFICATION)
-        engines.prestart(n, heap, [(t.name, int(t.variation), simplification) for t in tasks[:n]])
+        loads = [(t.name, int(t.variation), simplification) for t in tasks]
+        spares = int(os.environ.get("EVU_SW_SPARE_ENGINES", "1")) if len(loads) > n else 0
+        engines.prestart(n, heap, loads, spares=spares)
 
     def task(self, name: str, variation: int, split: str = "") -> Task:
         """A typed task for subtask `name` (any naming) and `variation`."""
