@@ -32,6 +32,15 @@ FLAG_SETS: dict[str, tuple[str, ...]] = {
     "cds + serial": (CDS, "-XX:+UseSerialGC"),
     "cds + C1 + serial": (CDS, "-XX:TieredStopAtLevel=1", "-XX:+UseSerialGC"),
     "cds + C1 + serial + no perf": (CDS, "-XX:TieredStopAtLevel=1", "-XX:+UseSerialGC", "-XX:-UsePerfData"),
+    # one identity hash for every object: sets list their members in insertion order, whatever
+    # the engine loaded before (see evu_programs/envs/scienceworld/jvm.py)
+    "cds + C1 + serial + fixed hash": (
+        CDS,
+        "-XX:TieredStopAtLevel=1",
+        "-XX:+UseSerialGC",
+        "-XX:+UnlockExperimentalVMOptions",
+        "-XX:hashCode=2",
+    ),
 }
 #: (task, variation) pairs played along their gold paths; the first one is the first load
 PLAYED = [("find-plant", 0), ("use-thermometer", 3), ("chemistry-mix-paint-secondary-color", 1)]
@@ -72,9 +81,11 @@ def one_start(flags: tuple[str, ...], gold: dict, heap: str) -> dict:
         engine.close()
 
 
-def part1(gold: dict, repeats: int, heap: str) -> None:
+def part1(gold: dict, repeats: int, heap: str, sets: list[str]) -> None:
     rows = []
     for label, flags in FLAG_SETS.items():
+        if sets and label not in sets:
+            continue
         runs = [one_start(flags, gold, heap) for _ in range(repeats)]
 
         def med(key: str, runs: list = runs) -> float:
@@ -125,6 +136,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--heap", default="384m")
+    parser.add_argument("--sets", default="", help="comma-separated flag set names (default: all)")
+    parser.add_argument("--no-loads", action="store_true", help="skip part 2")
     args = parser.parse_args()
     if not sw_available():
         raise SystemExit("ScienceWorld or Java is not installed")
@@ -138,8 +151,9 @@ def main() -> None:
         gold[(name, variation)] = list(gold_engine.get_gold_action_sequence())
     gold_engine.close()  # (this first engine may write the CDS archive)
     print(f"CDS archive: {archive_file()} ({'present' if archive_file().is_file() else 'missing'})")
-    part1(gold, args.repeats, args.heap)
-    part2(args.heap)
+    part1(gold, args.repeats, args.heap, [x.strip() for x in args.sets.split(",") if x.strip()])
+    if not args.no_loads:
+        part2(args.heap)
     print(f"\nload average at end: {os.getloadavg()[0]:.2f}")
     print("start = JVM launch until the simulator object exists; CPU s = the JVM's own user + system time")
 

@@ -175,7 +175,7 @@ def test_cds_archive_written_once_then_used(tmp_path: Path, monkeypatch) -> None
 
 
 def test_prestart_counts_kept_envs_and_is_bounded(monkeypatch) -> None:
-    monkeypatch.setenv("EVU_SW_MAX_ENGINES", "1")
+    monkeypatch.setenv("EVU_SW_MAX_ENGINES", str(engines.stats()["alive"] + 1))  # room for one more
     assert engines.prestart(3, "256m") == 1  # bounded
     assert engines.prestart(1, "256m") == 0
     engines.shutdown()

@@ -24,9 +24,20 @@ from scienceworld.constants import BASEPATH, JAR_PATH
 
 __all__ = ["ENGINE_FLAGS", "Engine", "archive_file", "cache_root", "start_engine", "cds_enabled"]
 
-#: Flags for a server that lives for one process. Measured in benchmarks/perf/sw_engine.py;
-#: only those that paid are here.
-ENGINE_FLAGS: tuple[str, ...] = ("-XX:TieredStopAtLevel=1", "-XX:+UseSerialGC")
+#: Flags for a server that lives for one process, measured in benchmarks/perf/sw_engine.py:
+#: the C1 compiler only and the serial collector cut a start's CPU and memory (the C2
+#: compiler and parallel collector threads do not pay back in a short life on few cores).
+#: One identity hash for every object (`hashCode=2`) makes the engine list the members of a set
+#: (the objects in a room, in a container) in insertion order: with the JVM's default hashes
+#: the order changes from one task load to the next, so an engine that had loaded other tasks
+#: before, e.g. one kept from an earlier run, showed the same state in another order (another
+#: prompt, a cache miss). It costs ~30% more CPU per task load and ~10% per step here.
+ENGINE_FLAGS: tuple[str, ...] = (
+    "-XX:TieredStopAtLevel=1",
+    "-XX:+UseSerialGC",
+    "-XX:+UnlockExperimentalVMOptions",
+    "-XX:hashCode=2",
+)
 
 _BUILDING_STALE_S = 600  # a `.building` marker older than this is from a process that died
 _archive_lock = threading.Lock()
