@@ -23,7 +23,7 @@ import tempfile
 from pathlib import Path
 
 import _common  # noqa: F401 - sets paths and the LiteLLM env
-from _common import print_table, sw_available
+from _common import load_note, print_table, sw_available
 
 from evu_programs.testing.mock_server import MockServer
 
@@ -35,18 +35,20 @@ SW_EPISODES, SW_MAX_STEPS = 6, None
 
 def child(args: argparse.Namespace) -> None:
     """One run in this process: prints a JSON line with the timings."""
-    from _common import EnvTimer, TimedSpec, mock_lm, stopwatch
+    from _common import EnvTimer, TimedSpec, engine_starts, mock_lm, prestart, stopwatch
 
     import evu_programs as evu
     from evu_programs.testing.lightenv import LIGHT_SPEC, make_tasks
 
-    lm = mock_lm(args.api_base, cache=True, engine=args.engine)
     timer = EnvTimer()
     if args.env == "light":
         env, tasks, extra = TimedSpec(LIGHT_SPEC, timer), make_tasks(LIGHT_EPISODES), {}
     else:
         tasks = evu.tasks("scienceworld", "unseen")[::10][:SW_EPISODES]
         env, extra = TimedSpec(evu.get_spec("scienceworld"), timer), {"max_steps": SW_MAX_STEPS}
+    if args.prestart:  # as the run does when it gets a model string: envs first, then the LM
+        prestart(env, 1, tasks)
+    lm = mock_lm(args.api_base, cache=True, engine=args.engine)
     run = evu.run  # import the runner before the clock starts
     with stopwatch() as elapsed:
         result = run(args.variant, env=env, split="bench", out=args.out, model=lm, tasks=tasks,
@@ -63,21 +65,27 @@ def child(args: argparse.Namespace) -> None:
         "env_counts": timer.counts,
         "resets": timer.samples["reset"],
         "episode_walls": [r.wall_time_s for r in records],  # workers=1: in play order
+        "jvm_starts": engine_starts() if args.env != "light" else 0,
     }))  # fmt: skip
 
 
-def run_child(env: str, variant: str, engine: str, api_base: str, cache_dir: Path, out: Path) -> dict:
+def run_child(env: str, variant: str, engine: str, api_base: str, cache_dir: Path, out: Path,
+              prestart: bool) -> dict:  # fmt: skip
     cmd = [sys.executable, __file__, "--child", "--env", env, "--variant", variant, "--engine", engine,
            "--api-base", api_base, "--cache-dir", str(cache_dir), "--out", str(out)]  # fmt: skip
+    cmd += ["--prestart"] if prestart else []
     done = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def compare(env: str, variant: str, engine: str, latency: float, tmp: Path) -> list:
+def compare(env: str, variant: str, engine: str, latency: float, tmp: Path, prestart: bool) -> list:
+    name = f"{env}-{prestart}"
     with MockServer(latency=latency, process=True, max_seconds=1800) as server:
-        first = run_child(env, variant, engine, server.api_base, tmp / f"cache-{env}", tmp / f"{env}-first")
+        first = run_child(env, variant, engine, server.api_base, tmp / f"cache-{name}", tmp / f"{name}-first",
+                          prestart)  # fmt: skip
         before = server.requests()
-        again = run_child(env, variant, engine, server.api_base, tmp / f"cache-{env}", tmp / f"{env}-again")
+        again = run_child(env, variant, engine, server.api_base, tmp / f"cache-{name}", tmp / f"{name}-again",
+                          prestart)  # fmt: skip
         provider_calls = server.requests() - before
     hit_ms = 1000 * again["lm_s"] / max(again["calls"], 1)
     env_step_ms = 1000 * (again["env"]["step"] + again["env"]["valid_actions"]) / max(again["steps"], 1)
@@ -90,10 +98,11 @@ def compare(env: str, variant: str, engine: str, latency: float, tmp: Path) -> l
 
     call_ms = 1000 * first["lm_s"] / max(first["calls"], 1)  # latency plus the LM path's own time
     bound = (call_ms + env_step_ms) / (hit_ms + env_step_ms)
-    return [env, first["steps"], first["wall"], again["wall"], first["wall"] / again["wall"],
+    label = env if env == "light" else f"{env} ({'prestart' if prestart else 'on demand'})"
+    return [label, first["steps"], first["wall"], again["wall"], first["wall"] / again["wall"],
             steady(first) / steady(again), bound, provider_calls, hit_ms, env_step_ms,
             1000 * again["env"]["reset"] / max(again["env_counts"]["reset"], 1), setup(again),
-            again["episode_walls"][0], first["errors"] + again["errors"]]  # fmt: skip
+            again["episode_walls"][0], again["jvm_starts"], first["errors"] + again["errors"]]  # fmt: skip
 
 
 def main() -> None:
@@ -102,6 +111,8 @@ def main() -> None:
     parser.add_argument("--variant", default="react")
     parser.add_argument("--engine", default="auto", help="DSPy LM engine: auto (DSPy's default) or litellm")
     parser.add_argument("--no-sw", action="store_true", help="skip the ScienceWorld row")
+    parser.add_argument("--no-light", action="store_true", help="skip the light env row")
+    parser.add_argument("--prestart", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--env", default="light", help=argparse.SUPPRESS)
     parser.add_argument("--api-base", help=argparse.SUPPRESS)
@@ -111,11 +122,15 @@ def main() -> None:
     if args.child:
         child(args)
         return
-    envs = ["light"] + ([] if args.no_sw or not sw_available() else ["scienceworld"])
+    cases = [] if args.no_light else [("light", False)]
+    cases += [] if args.no_sw or not sw_available() else [("scienceworld", False), ("scienceworld", True)]
+    print(load_note())
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [compare(env, args.variant, args.engine, args.latency, Path(tmp)) for env in envs]
+        rows = [compare(env, args.variant, args.engine, args.latency, Path(tmp), prestart)
+                for env, prestart in cases]  # fmt: skip
+    print(load_note())
     header = ["env", "steps", "first s", "re-run s", "whole x", "steady x", "bound x", "provider calls",
-              "hit ms", "env step ms", "reset ms", "re-run set-up s", "re-run 1st ep s",
+              "hit ms", "env step ms", "reset ms", "re-run set-up s", "re-run 1st ep s", "JVM starts",
               "errors"]  # fmt: skip
     ms = args.latency * 1000
     title = f"cached re-run, {args.variant}, {ms:.0f} ms latency, workers 1, {args.engine}"
@@ -124,7 +139,9 @@ def main() -> None:
         "\nwhole x = first run / re-run, wall time of evu.run; steady x = the same over episodes 2..n"
         "\nwithout their resets; bound x = (first run's LM call + env step) / (re-run's hit + env step);"
         "\nprovider calls = mock requests during the re-run; hit ms = LM call time per call (disk cache);"
-        "\nset-up = evu.run time outside episodes"
+        "\nset-up = evu.run time outside episodes; prestart = the first engine queued before the LM is"
+        "\nbuilt (as evu.run does when given a model string), on demand = at the first reset;"
+        "\nJVM starts = in the re-run process (a spare engine loads the next tasks ahead)"
     )
 
 
