@@ -80,7 +80,9 @@ def _claim_build(target: Path) -> Path | None:
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         if marker.exists() and time.time() - marker.stat().st_mtime > _BUILDING_STALE_S:
-            marker.unlink(missing_ok=True)
+            marker.unlink(missing_ok=True)  # its builder died: so did its dump, if any
+            for dump in target.parent.glob(f"{target.stem}.*.tmp"):
+                dump.unlink(missing_ok=True)
         fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
         os.write(fd, str(os.getpid()).encode())
         os.close(fd)
