@@ -107,27 +107,29 @@ def part2(heap: str) -> None:
     try:
         for name, variation in PLAYED:  # warm the engine up first
             _load(engine, name, variation)
-        samples: dict[str, list[float]] = {k: [] for k in
-                                           ("new task", "next variation", "same variation", "server reset",
-                                            "package load", "gold path load")}  # fmt: skip
+        kinds = ("new task", "next variation", "same variation", "server reset", "package load")
+        samples: dict[str, list[float]] = {k: [] for k in (*kinds, "gold path load")}
+        cpu = dict.fromkeys(samples, 0.0)
+
+        def timed(kind: str, call, *args) -> None:  # noqa: ANN001
+            begin, begin_cpu = time.perf_counter(), engine.cpu_seconds()
+            call(*args)
+            samples[kind].append(time.perf_counter() - begin)
+            cpu[kind] += engine.cpu_seconds() - begin_cpu
+
         for round_ in range(4):
             for name, variation in PLAYED:
-                samples["new task"].append(_load(engine, name, variation + 2 + round_))
-                samples["next variation"].append(_load(engine, name, variation + 3 + round_))
-                samples["same variation"].append(_load(engine, name, variation + 3 + round_))
-                begin = time.perf_counter()
-                engine.server.reset()
-                samples["server reset"].append(time.perf_counter() - begin)
-                begin = time.perf_counter()
-                engine.load(name, variation, "easy")
-                samples["package load"].append(time.perf_counter() - begin)
+                timed("new task", _load, engine, name, variation + 2 + round_)
+                timed("next variation", _load, engine, name, variation + 3 + round_)
+                timed("same variation", _load, engine, name, variation + 3 + round_)
+                timed("server reset", engine.server.reset)
+                timed("package load", engine.load, name, variation, "easy")
         for name, variation in PLAYED:
-            begin = time.perf_counter()
-            engine.load(name, variation, "easy", generateGoldPath=True)
-            samples["gold path load"].append(time.perf_counter() - begin)
-        rows = [[k, 1000 * median(v), 1000 * min(v), 1000 * max(v), len(v)] for k, v in samples.items()]
+            timed("gold path load", engine.load, name, variation, "easy", True)
+        rows = [[k, 1000 * median(v), 1000 * min(v), 1000 * max(v), 1000 * cpu[k] / len(v), len(v)]
+                for k, v in samples.items()]  # fmt: skip
         print_table(f"task loads in one warm engine (flags {' '.join(engine.java_options)})",
-                    ["load", "median ms", "min ms", "max ms", "n"], rows)  # fmt: skip
+                    ["load", "median ms", "min ms", "max ms", "JVM CPU ms (mean)", "n"], rows)  # fmt: skip
     finally:
         engine.close()
 
