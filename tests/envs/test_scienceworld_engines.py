@@ -28,7 +28,12 @@ SUBTASKS = ("find-plant", "chemistry-mix-paint-secondary-color", "lifespan-longe
 
 
 @pytest.fixture(autouse=True)
-def _no_engines_left():
+def _no_engines_left(monkeypatch):
+    """Each test starts with no kept envs nor queued engines, and room for two more JVMs
+    (engines held elsewhere in the session, e.g. the shared test engine, stay)."""
+    close_kept_envs()
+    engines.shutdown()
+    monkeypatch.setenv("EVU_SW_MAX_ENGINES", str(engines.stats()["alive"] + 2))
     yield
     close_kept_envs()
     engines.shutdown()
