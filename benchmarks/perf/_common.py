@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import sys
@@ -153,9 +152,16 @@ class EnvTimer:
         return sum(self.seconds.values())
 
 
+_ACTIVE: list[EnvTimer] = []  # the timer of the newest TimedSpec: kept envs report to it
+
+
 class _TimedEnv:
     def __init__(self, env: Any, timer: EnvTimer):
-        self._env, self._timer = env, timer
+        self._env = env
+
+    @property
+    def _timer(self) -> EnvTimer:
+        return _ACTIVE[-1]
 
     def reset(self, task: Any) -> Any:
         return self._timer.timed("reset", self._env.reset, task)
@@ -179,6 +185,7 @@ class TimedSpec(EnvSpec):
 
     def __init__(self, inner: EnvSpec, timer: EnvTimer):
         self.inner, self.timer = inner, timer
+        _ACTIVE.append(timer)
         self.name, self.description, self.splits = inner.name, inner.description, inner.splits
         self.lists_valid_actions = inner.lists_valid_actions
 
@@ -196,8 +203,9 @@ class TimedSpec(EnvSpec):
             self.inner.prestart(n, tasks, **options)
 
     def env_key(self, **options: Any) -> Any:
-        # kept envs report to the timer of the spec that made them: one key per TimedSpec
-        return ("timed", id(self), json.dumps(options, sort_keys=True, default=repr))
+        # timed envs are kept across TimedSpecs (they report to the newest one's timer), apart
+        # from the untimed envs of the inner spec
+        return ("timed", self.inner.env_key(**options) if hasattr(self.inner, "env_key") else self.inner.name)
 
     def action_templates(self) -> list:
         return self.inner.action_templates()

@@ -92,21 +92,15 @@ def main() -> None:
             sw_tasks = evu.tasks("scienceworld", "unseen")[::10]  # one variation per subtask
             sw_rows = []
             for w in sw_workers:
-                for early in (False, True):
-                    fresh_envs()  # every row starts its JVMs inside its own clock
+                for mode in ("on demand", "prestart", "kept"):
+                    if mode != "kept":
+                        fresh_envs()  # these rows start their JVMs inside their own clock
                     tasks = sw_tasks[: w * args.sw_episodes_per_worker]
-                    row = measure(
-                        args.variant,
-                        evu.get_spec("scienceworld"),
-                        tasks,
-                        w,
-                        lm,
-                        args.latency,
-                        Path(tmp) / f"sw-{w}-{early}",
-                        early=early,
-                        max_steps=args.sw_max_steps,
-                    )
-                    sw_rows.append([("prestart" if early else "on demand"), *row])  # fmt: skip
+                    spec = evu.get_spec("scienceworld")
+                    out = Path(tmp) / f"sw-{w}-{mode}"
+                    row = measure(args.variant, spec, tasks, w, lm, args.latency, out,
+                                  early=mode != "on demand", max_steps=args.sw_max_steps)  # fmt: skip
+                    sw_rows.append([mode, *row])
             fresh_envs()
             print_table(f"throughput, ScienceWorld (max {args.sw_max_steps} steps, JVM starts and task loads "
                         f"inside the clock), {args.variant}", ["engines", *header], sw_rows)  # fmt: skip
@@ -114,7 +108,8 @@ def main() -> None:
     print(
         "\nengines: on demand = each env starts its JVM at its first reset; prestart = the run's JVMs"
         " queued\nin the background (staggered) when the clock starts, where evu.run starts them;"
-        " every row starts cold\nideal = LM calls x latency / workers;"
+        " both start cold;\nkept = the same run again in the same process, on the envs the"
+        " previous run left with the keeper\nideal = LM calls x latency / workers;"
         " bound = max(ideal, longest episode's calls x latency);"
         "\nenv fixed = env starts (JVMs) + resets (task loads) per worker, which overlapping LM calls"
         " cannot hide;\nbusy = time workers spent in episodes / (workers x wall); ms/call = LM call time"
