@@ -23,7 +23,7 @@ import dspy  # noqa: E402
 from evu_programs.envs.base import EnvSpec  # noqa: E402
 
 __all__ = ["ROOT", "mock_lm", "stopwatch", "median", "slope", "print_table", "sw_available", "EnvTimer",
-           "TimedSpec"]  # fmt: skip
+           "TimedSpec", "fresh_envs", "prestart", "engine_starts", "load_note"]  # fmt: skip
 
 
 def mock_lm(api_base: str, cache: bool = False, engine: str = "auto") -> dspy.BaseLM:
@@ -84,6 +84,45 @@ def sw_available() -> bool:
     return shutil.which("java") is not None
 
 
+def fresh_envs() -> None:
+    """Close the envs kept from earlier runs and any queued engine starts, so that the next run
+    starts its engines cold (no-op on a tree without an env keeper)."""
+    try:
+        from evu_programs.program.envpool import close_kept_envs
+    except ImportError:
+        return
+    close_kept_envs()
+    if sw_available():
+        from evu_programs.envs.scienceworld import engines
+
+        engines.shutdown()
+
+
+def prestart(spec: EnvSpec, n: int, tasks: Sequence[Any], **options: Any) -> None:
+    """Start the run's envs in the background, as `evu.run` does at its start (no-op on a tree
+    without the hook)."""
+    try:
+        from evu_programs.program.envpool import prestart_envs
+    except ImportError:
+        return
+    prestart_envs(spec, n, tasks, **options)
+
+
+def engine_starts() -> int | None:
+    """ScienceWorld JVM starts so far in this process (None on a tree that does not count them)."""
+    try:
+        from evu_programs.envs.scienceworld import engines
+    except ImportError:
+        return None
+    return engines.stats()["started"]
+
+
+def load_note() -> str:
+    """The machine's load, to print beside figures measured on shared cores."""
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.1f} (1 min), {five:.1f} (5 min) on {os.cpu_count()} cores"
+
+
 class EnvTimer:
     """Seconds spent in env calls, summed over every env a `TimedSpec` made (thread-safe)."""
 
@@ -113,9 +152,16 @@ class EnvTimer:
         return sum(self.seconds.values())
 
 
+_ACTIVE: list[EnvTimer] = []  # the timer of the newest TimedSpec: kept envs report to it
+
+
 class _TimedEnv:
     def __init__(self, env: Any, timer: EnvTimer):
-        self._env, self._timer = env, timer
+        self._env = env
+
+    @property
+    def _timer(self) -> EnvTimer:
+        return _ACTIVE[-1]
 
     def reset(self, task: Any) -> Any:
         return self._timer.timed("reset", self._env.reset, task)
@@ -139,6 +185,7 @@ class TimedSpec(EnvSpec):
 
     def __init__(self, inner: EnvSpec, timer: EnvTimer):
         self.inner, self.timer = inner, timer
+        _ACTIVE.append(timer)
         self.name, self.description, self.splits = inner.name, inner.description, inner.splits
         self.lists_valid_actions = inner.lists_valid_actions
 
@@ -150,6 +197,15 @@ class TimedSpec(EnvSpec):
 
     def tasks(self, split: str, split_file: Path | None = None) -> list:
         return self.inner.tasks(split, split_file)
+
+    def prestart(self, n: int, tasks: Sequence[Any] = (), **options: Any) -> None:
+        if hasattr(self.inner, "prestart"):  # older trees' specs have no prestart
+            self.inner.prestart(n, tasks, **options)
+
+    def env_key(self, **options: Any) -> Any:
+        # timed envs are kept across TimedSpecs (they report to the newest one's timer), apart
+        # from the untimed envs of the inner spec
+        return ("timed", self.inner.env_key(**options) if hasattr(self.inner, "env_key") else self.inner.name)
 
     def action_templates(self) -> list:
         return self.inner.action_templates()

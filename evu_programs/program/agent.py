@@ -79,9 +79,9 @@ class EvuProgram(dspy.Module):
                 if hasattr(self, step.name):
                     raise EvuError(f"step name {step.name!r} clashes with a program attribute")
                 setattr(self, step.name, dspy.Predict(signature))
-        # Its own pool: a copy (deepcopy, reset_copy, pickle) gets a new empty one, and the pool
-        # closes its envs when collected, so no copy ever closes another's envs.
-        self._envs = EnvPool(spec, config.env_options)
+        # Its own pool: a copy (deepcopy, reset_copy, pickle) gets a new empty one that closes only
+        # its own envs; idle envs go back to the process-wide keeper (envpool.KEEPER) for reuse.
+        self._envs = EnvPool.for_spec(spec, config.env_options)
 
     # -- one decision -------------------------------------------------------------------------
     def _calls_at(self, t: int) -> list[tuple[str, dspy.Predict]]:

@@ -27,6 +27,7 @@ from evu_programs.lm.local import warm_prompt_cache
 from evu_programs.program.agent import EvuProgram
 from evu_programs.program.build import build
 from evu_programs.program.config import ProgramConfig, validated
+from evu_programs.program.envpool import prestart_envs
 from evu_programs.program.progress import StepListener
 from evu_programs.program.state import check_file
 from evu_programs.program.variants import Variant, get_variant
@@ -293,6 +294,8 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
         raise EvuError(f"no tasks in {spec.name} split {cfg.split!r}")
     done_ids = {r.episode_id for r in finished}
     todo = [t for t in chosen_tasks if t.id not in done_ids]
+    if cfg.backend == "threads" and todo:  # slow env starts (JVMs) overlap the LM setup below
+        prestart_envs(spec, min(cfg.workers, len(todo)), todo, **cfg.env_options)
     if lm is None:
         lm = starting.result() if starting else make_lm(cfg.model, **_lm_settings(cfg))
     owned = program is None

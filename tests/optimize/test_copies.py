@@ -52,16 +52,15 @@ def test_bootstrapped_program_outlives_its_original(mode, gold_task, sw_spec, tm
     demos = {n: len(p.demos) for n, p in compiled.named_predictors()}
     assert set(demos) == set(names) and all(demos.values()), demos
     assert not any(p.demos for _, p in original.named_predictors())  # the input is left alone
-    used = list(original._envs._all)
-    assert len(used) == 1 and len(TrackedSpec.made) >= 2  # the optimiser's teacher played too
+    assert original._envs.size >= 1 and len(TrackedSpec.made) >= 1  # the original leased an engine
+    assert compiled._envs is not original._envs and compiled._envs.size == 0  # the copy leased none
 
     del original
     gc.collect()
-    assert all(e.closed for e in used)  # the original's envs went with it...
     with dspy.context(lm=optimizer_lm(gold)):
         pred = compiled(task=task)
-    assert pred.success and pred.score == 100  # ...and the compiled copy plays on its own
-    assert compiled._envs.size == 1 and not any(e in used for e in compiled._envs._all)
+    assert pred.success and pred.score == 100  # the compiled copy plays on after its original is gone
+    assert compiled._envs.size == 1 and not any(e.closed for e in TrackedSpec.made[-1:])
 
     copy = compiled.deepcopy()
     with dspy.context(lm=optimizer_lm(gold)):

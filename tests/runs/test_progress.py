@@ -55,10 +55,14 @@ class SlowLight(LightSpec):
 
 
 def test_progress_true_shows_slow_phases_and_the_run_on_stderr(tmp_path, capfd):
-    evu.run("react", env=SlowLight(), split="seen", limit=1, out=tmp_path / "run", model=ScriptedLM(reply_for),
-            progress=True)  # fmt: skip
+    lm = ScriptedLM(reply_for)
+    evu.run("react", env=SlowLight(), split="seen", limit=1, out=tmp_path / "run", model=lm, progress=True)
     err = capfd.readouterr().err
-    assert "evu: loading slow-light tasks (seen)..." in err and "light/stash/0: success" in err and "step 1/20" in err
+    assert (
+        "evu: loading slow-light tasks (seen)..." in err
+        and "light/stash/0: success" in err
+        and "step 1/20" in err
+    )
 
 
 def _cli(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:

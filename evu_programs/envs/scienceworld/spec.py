@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import threading
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -105,11 +106,11 @@ class _Catalogue:
     def _get(self):
         if self._engine is None:
             try:
-                from scienceworld import ScienceWorldEnv
+                from evu_programs.envs.scienceworld.jvm import start_engine
             except ImportError as exc:
                 raise MissingDependencyError("scienceworld is not installed; run: pip install -e .") from exc
             check_java()
-            self._engine = ScienceWorldEnv("", envStepLimit=10**9)
+            self._engine = start_engine()
             atexit.register(self.close)
         return self._engine
 
@@ -165,10 +166,24 @@ class ScienceWorldSpec(EnvSpec):
         check_java()
 
     def make_env(self, **options: Any):
+        """An env whose JVM is taken, at its first reset, from the background starts (`prestart`)."""
         check_java()
         from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv
 
         return ScienceWorldTextEnv(**options)
+
+    def prestart(self, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
+        """Queue `n` JVM starts in the background, the i-th loading `tasks[i]` once started,
+        and `EVU_SW_SPARE_ENGINES` (default 1) spares that load the later tasks ahead of
+        their resets, within `engines.max_engines()` alive."""
+        from evu_programs.envs.scienceworld import engines
+        from evu_programs.envs.scienceworld.env import SIMPLIFICATION
+
+        heap = options.get("jvm_heap", "384m")
+        simplification = options.get("simplification", SIMPLIFICATION)
+        loads = [(t.name, int(t.variation), simplification) for t in tasks]
+        spares = int(os.environ.get("EVU_SW_SPARE_ENGINES", "1")) if len(loads) > n else 0
+        engines.prestart(n, heap, loads, spares=spares)
 
     def task(self, name: str, variation: int, split: str = "") -> Task:
         """A typed task for subtask `name` (any naming) and `variation`."""
