@@ -120,7 +120,10 @@ def test_driver_killed_then_resumed_under_ray(tmp_path):
             time.sleep(0.2)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        subprocess.run(["ray", "stop", "--force"], capture_output=True, env=env)  # the cluster it started
+        # stop the cluster the killed driver started, and only that one (its processes name its temp
+        # dir): `ray stop` would also stop this test session's cluster, and this process with it
+        subprocess.run(["pkill", "-9", "-f", short], capture_output=True)
+        time.sleep(1)
         done = subprocess.run([sys.executable, "-c", _DRIVER, server.api_base, str(out), "resume"], env=env,
                               cwd=REPO, timeout=300)  # fmt: skip
     assert done.returncode == 0
