@@ -11,6 +11,8 @@ from typing import Any, Protocol, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from evu_programs.envs.state import WorldState
+
 __all__ = ["Task", "EpisodeStart", "StepResult", "TextEnv", "EnvSpec", "ActionTemplate"]
 
 
@@ -102,3 +104,10 @@ class EnvSpec(ABC):
     def template_context(self) -> dict[str, Any]:
         """Extra variables for this env's jinja2 templates."""
         return {}
+
+    def world_state(self, env: TextEnv) -> WorldState | None:
+        """The ground truth of `env`'s current state, read-only (used by the belief probes).
+
+        The default asks the env for a `world_state()` method and returns None when it has none."""
+        read = getattr(env, "world_state", None)
+        return read() if callable(read) else None

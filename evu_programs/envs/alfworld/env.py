@@ -6,7 +6,9 @@ from pathlib import Path
 from typing import Any
 
 from evu_programs.envs.alfworld._engine import make_engine
+from evu_programs.envs.alfworld.state import world_state_from_facts
 from evu_programs.envs.base import EpisodeStart, StepResult, Task
+from evu_programs.envs.state import WorldState
 from evu_programs.errors import MissingDataError
 
 __all__ = ["NOTHING_HAPPENS", "AlfworldEnv", "split_intro"]
@@ -107,6 +109,12 @@ class AlfworldEnv:
         if self._state is None:
             return []
         return list(self._state["admissible_commands"])
+
+    def world_state(self) -> WorldState:
+        """The game's current facts as a `WorldState` (read-only)."""
+        if self._state is None:
+            raise RuntimeError("AlfworldEnv.world_state() called before reset()")
+        return world_state_from_facts(self._state["facts"])
 
     def expert_actions(self, task: Task) -> list[str]:
         """The planner's solution from the task's start state (cached per game file)."""

@@ -11,6 +11,8 @@ import threading
 from typing import Any
 
 from evu_programs.envs.base import EpisodeStart, StepResult, Task
+from evu_programs.envs.scienceworld.state import world_state_from_tree
+from evu_programs.envs.state import WorldState
 
 __all__ = ["ScienceWorldTextEnv", "INVALID_MARKERS", "SIMPLIFICATION"]
 
@@ -75,6 +77,10 @@ class ScienceWorldTextEnv:
 
     def valid_actions(self) -> list[str]:
         return list(self.engine.get_valid_action_object_combinations())
+
+    def world_state(self) -> WorldState:
+        """The engine's object tree as a `WorldState` (a free call: the episode does not advance)."""
+        return world_state_from_tree(self.engine.getObjectTree())
 
     def expert_actions(self, task: Task) -> list[str]:
         """The engine's gold path (reloads the task; call reset() afterwards)."""

@@ -22,6 +22,7 @@ from functools import lru_cache
 from typing import Any
 
 from evu_programs.envs.base import EpisodeStart, StepResult, Task
+from evu_programs.envs.state import WorldState
 from evu_programs.envs.virtualhome import dataset
 from evu_programs.envs.virtualhome.actions import (
     LOOK_AROUND,
@@ -42,6 +43,7 @@ from evu_programs.envs.virtualhome.observe import (
     visible_ids,
 )
 from evu_programs.envs.virtualhome.sim import load_sim
+from evu_programs.envs.virtualhome.state import world_state_from_graph
 from evu_programs.errors import EvuError
 
 __all__ = ["VirtualHomeEnv", "Scene", "scene"]
@@ -175,6 +177,11 @@ class VirtualHomeEnv:
         if before.room_of(before.character) != ep.now.room_of(ep.now.character):
             text.append(room_view(ep.now, namer, ep.visible))
         return self._result("\n".join(text), ep.score - score_before, {"script": line})
+
+    def world_state(self) -> WorldState:
+        """What the agent could see and holds, from the scene graph (read-only)."""
+        ep = self._require()
+        return world_state_from_graph(ep.now, ep.scene.namer, ep.visible)
 
     def valid_actions(self) -> list[str]:
         ep = self._require()
