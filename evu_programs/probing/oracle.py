@@ -1,0 +1,75 @@
+"""Oracle belief intervention: the decision of step t with a description of the true state
+appended to its prompt (w/ BI) against the recorded decision (w/o BI).
+
+The description is the true facts behind the case's questions, in one line under the
+heading `ORACLE_HEADING`, added to the end of the step's last user message. Its effect is
+read twice: the belief values of the same questions, and the next action, decoded again with
+the run's LM settings (and, for a constrained run, the same grammar) and checked against the
+env's valid actions in the replayed state. The next action is re-decoded for fused runs only:
+in chained mode the action comes from a later call whose inputs the intervention would change."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from evu_programs.envs.base import EnvSpec
+from evu_programs.probing.prober import LogitProber
+from evu_programs.probing.questions import Question
+from evu_programs.program.agent import EvuProgram
+from evu_programs.program.variants import Variant
+from evu_programs.prompting import grammar
+from evu_programs.prompting.parsing import parse_labelled
+
+__all__ = ["ORACLE_HEADING", "oracle_messages", "OracleDecider"]
+
+ORACLE_HEADING = "True state (from the environment, reliable)"
+
+
+def oracle_messages(messages: list[dict[str, Any]], questions: list[Question]) -> list[dict[str, Any]]:
+    """`messages` with the true facts of `questions` appended to the last user message."""
+    facts = "; ".join(dict.fromkeys(q.fact for q in questions if q.fact))
+    out = [dict(m) for m in messages]
+    for m in reversed(out):
+        if m.get("role") == "user":
+            m["content"] = f"{m.get('content', '')}\n\n{ORACLE_HEADING}: {facts}."
+            break
+    return out
+
+
+def _norm(action: str) -> str:
+    return " ".join(action.lower().split())
+
+
+class OracleDecider:
+    """Decodes the next action of a fused run's decision, as the run did (same constraint)."""
+
+    def __init__(self, variant: Variant, spec: EnvSpec, constrain: str, max_tokens: int | None):
+        self.program = EvuProgram(variant, spec, mode="fused", constrain="none")
+        self.spec, self.constrain, self.max_tokens = spec, constrain, max_tokens
+        self.fields = list(self.program.decide.signature.output_fields)
+
+    def _kwargs(self, model: str, valid: list[str]) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {"temperature": 0.0}
+        if self.max_tokens:
+            kwargs["max_tokens"] = self.max_tokens
+        if self.constrain == "none":
+            return kwargs
+        formats = grammar.fields_from_signature(self.program.decide.signature)
+        if self.constrain == "actions":
+            templates = [a.template for a in self.spec.action_templates()]
+            gbnf = grammar.build_gbnf(
+                formats, mode="actions", actions=valid or None, action_templates=templates
+            )
+        else:
+            gbnf = grammar.build_gbnf(formats, mode="format")
+        return {**kwargs, **grammar.constraint_kwargs(model, gbnf)}
+
+    def next_action(
+        self, prober: LogitProber, messages: list[dict[str, Any]], valid: list[str]
+    ) -> tuple[str, bool]:
+        """(action, accepted by the env) for the decision after `messages`."""
+        out = prober.complete(messages, **self._kwargs(prober.model, valid))
+        text = out.get("text", "") if isinstance(out, dict) else str(out)
+        values, _ = parse_labelled(text or "", self.fields)
+        action = values.get("action", "").strip()
+        return action, bool(action) and _norm(action) in {_norm(a) for a in valid}

@@ -1,0 +1,70 @@
+"""What a probe writes: one typed row per reading, per oracle comparison, per consistency check."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, Field
+
+__all__ = ["ProbeRow", "OracleRow", "ActionRow", "ConsistencyRow"]
+
+
+class _CaseKey(BaseModel):
+    run: str = Field(description="The run directory's name.")
+    variant: str
+    env: str
+    episode_id: str
+    t: int = Field(description="The probed step: questions are about the state o_t reports.")
+    case: str = Field(description="The neglect kind, or 'step' when every step is probed.")
+
+
+class ProbeRow(_CaseKey):
+    """One question asked at one stage: the readings and the belief values."""
+
+    stage: str
+    question: str
+    kind: str
+    answer: bool
+    l_yes: float
+    l_no: float
+    yes_missing: bool
+    no_missing: bool
+    s: float = Field(description="Raw belief l_yes - l_no.")
+    b: float = Field(description="Question bias: s on the goal alone.")
+    beta: float = Field(description="Debiased belief s - b.")
+    A: float = Field(description="True belief value y * beta; > 0 agrees with the world.")
+
+    @property
+    def flagged(self) -> bool:
+        return self.yes_missing or self.no_missing
+
+
+class OracleRow(_CaseKey):
+    """One question at the decision of step t, without and with the true state in the prompt."""
+
+    question: str
+    answer: bool
+    A_without: float
+    A_with: float
+
+
+class ActionRow(_CaseKey):
+    """The next action without and with the oracle belief intervention."""
+
+    action_without: str
+    valid_without: bool
+    action_with: str
+    valid_with: bool
+
+    @property
+    def changed(self) -> bool:
+        return " ".join(self.action_with.lower().split()) != " ".join(self.action_without.lower().split())
+
+
+class ConsistencyRow(_CaseKey):
+    """The probed answer against what the agent's next reasoning text says."""
+
+    question: str
+    answer: bool
+    stage: str = Field(description="The stage probed: the context the text was written in.")
+    field: str = Field(description="The field whose text was read, e.g. belief_state or thought.")
+    probed: bool = Field(description="The probe's answer: s > 0.")
+    stated: str = Field(description="'yes', 'no', or 'not stated' (the subject is not mentioned).")
