@@ -11,6 +11,7 @@ own questions (`load_questions`)."""
 from __future__ import annotations
 
 import json
+import zlib
 from pathlib import Path
 
 from pydantic import BaseModel, Field, ValidationError
@@ -73,7 +74,8 @@ def _location(state: WorldState, mentioned: list[str]) -> list[Question]:
         )
     ]
     others = [p for p in state.places if p != state.location]
-    other = next((p for p in others if p in mentioned), others[0] if others else None)
+    spread = others[zlib.crc32(state.location.encode()) % len(others)] if others else None
+    other = next((p for p in others if p in mentioned), spread)
     if other:
         out.append(
             _q(
@@ -88,29 +90,37 @@ def _location(state: WorldState, mentioned: list[str]) -> list[Question]:
     return out
 
 
-def _about(o: ObjectState, objects: dict[str, ObjectState]) -> list[Question]:
+def _about(o: ObjectState, objects: dict[str, ObjectState], places: list[str]) -> list[Question]:
     n = o.name
-    out = [
-        _q(
-            "held",
-            n,
-            o.held,
-            f"Are you holding the {n}?",
-            f"you are holding the {n}",
-            f"you are not holding the {n}",
-        )
-    ]
+    out = (
+        []
+        if n in places
+        else [
+            _q(
+                "held",
+                n,
+                o.held,
+                f"Are you holding the {n}?",
+                f"you are holding the {n}",
+                f"you are not holding the {n}",
+            )
+        ]
+    )
     if o.open is not None:
         out.append(_q("open", n, o.open, f"Is the {n} open?", f"the {n} is open", f"the {n} is closed"))
     if o.on is not None:
         out.append(_q("on", n, o.on, f"Is the {n} turned on?", f"the {n} is on", f"the {n} is off"))
-    if o.parent and not o.held:
+    if n in places:
+        pass  # a receptacle one can stand at is neither carried nor moved
+    elif o.parent and not o.held:
         r = o.relation
         out.append(
             _q("placement", n, True, f"Is the {n} {r} the {o.parent}?", f"the {n} is {r} the {o.parent}", "")
         )
-    elif not o.held:
-        holder = next((p for p in objects.values() if p.name != n and p.open is not None), None)
+    elif not o.held and o.open is None:
+        holder = next(
+            (p for p in objects.values() if p.open is not None and n not in (p.name, p.parent)), None
+        )
         if holder is not None:
             out.append(
                 _q(
@@ -156,11 +166,11 @@ def questions_from_state(
     focus: list[Question] = _location(state, mentioned) if any(p in mentioned for p in state.places) else []
     for name in mentioned:
         if name in objects:
-            focus += _about(objects[name], objects)
+            focus += _about(objects[name], objects, state.places)
     rest = [] if focus else _location(state, mentioned)
     for o in objects.values():
         if o.name not in mentioned:
-            rest += _about(o, objects)
+            rest += _about(o, objects, state.places)
     seen: set[str] = set()
     ordered = [q for q in focus + rest if not (q.text in seen or seen.add(q.text))]
     front = _balance([q for q in ordered if q.subject in mentioned], limit)

@@ -3,7 +3,8 @@
 The tree nests rooms in the universe, objects in rooms and containers, and the agent's
 inventory under the agent. Doors are not part of it (with the `easy` simplification they are
 open anyway). Parts that are never named in observations (electrical terminals, the air, the
-agent itself and its inventory node) are left out, and so is what closed containers hold."""
+agent itself and its inventory node) are left out, and so is what closed containers hold.
+Things on a table, counter, desk, ... sit "on" it (as observations say), the rest "in"."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ from evu_programs.envs.state import ObjectState, WorldState
 __all__ = ["world_state_from_tree"]
 
 _HIDDEN = {"agent", "inventory", "air"}
+#: holders whose contents observations list as "On the table is: ..." rather than "in"
+_SURFACES = {"table", "counter", "desk", "shelf", "chair", "couch", "bed", "bench", "workbench", "stove"}
 _HIDDEN_PREFIXES = ("terminal ", "anode", "cathode")
 
 
@@ -51,7 +54,13 @@ def world_state_from_tree(tree: dict[str, Any]) -> WorldState:
             is_open, is_on = _flags(child)
             objects.append(
                 ObjectState(
-                    name=name, room=room, parent=parent, held=held, open=is_open, on=is_on, relation="in"
+                    name=name,
+                    room=room,
+                    parent=parent,
+                    held=held,
+                    open=is_open,
+                    on=is_on,
+                    relation="on" if parent and parent.split()[-1] in _SURFACES else "in",
                 )
             )
             if is_open is not False:  # what a closed container holds cannot be seen

@@ -1,0 +1,61 @@
+"""`evu probe RUN_DIR...`: yes/no logit probes of the agents' beliefs in finished runs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from evu_programs.cli.errors import user_errors
+
+__all__ = ["probe_command"]
+
+
+@user_errors
+def probe_command(
+    run_dirs: Annotated[
+        list[Path], typer.Argument(help="Run directories, e.g. a react and a react+evu run.")
+    ],
+    model: Annotated[
+        str | None, typer.Option(help="'local' or a LiteLLM model that serves logprobs (default: the run's)")
+    ] = None,
+    cases: Annotated[str, typer.Option(help="neglect (observational-neglect steps) or all")] = "neglect",
+    max_cases: Annotated[int | None, typer.Option(help="probe at most N cases per run")] = None,
+    per_case: Annotated[int, typer.Option(help="generated questions per case")] = 4,
+    questions: Annotated[Path | None, typer.Option(help="JSON list of your own questions")] = None,
+    top_k: Annotated[int, typer.Option(help="top logprobs read per probe (1-20)")] = 20,
+    oracle: Annotated[bool, typer.Option(help="measure the oracle belief intervention")] = True,
+    consistency: Annotated[bool, typer.Option(help="check probes against the agent's text")] = True,
+    cache_dir: Annotated[Path | None, typer.Option(envvar="EVU_CACHE_DIR", help="DSPy disk cache")] = None,
+    out: Annotated[Path, typer.Option(help="output directory")] = Path("probes/latest"),
+) -> None:
+    """Probe beliefs at each stage of the chosen steps; write tables, a confusion matrix and two plots."""
+    from evu_programs.lm.configure import configure_cache
+    from evu_programs.probing.api import probe_lm
+    from evu_programs.probing.questions import load_questions
+    from evu_programs.probing.run import probe_runs
+    from evu_programs.probing.tables import stage_table, to_markdown
+
+    if not run_dirs:
+        raise typer.BadParameter("give at least one run directory")
+    user = load_questions(questions) if questions else []
+    configure_cache(cache_dir)
+    lm = probe_lm(run_dirs, model)
+    report = probe_runs(
+        run_dirs,
+        lm,
+        out=out,
+        top_k=top_k,
+        cases=cases,
+        max_cases=max_cases,
+        questions=user,
+        per_case=per_case,
+        oracle=oracle,
+        consistency=consistency,
+        on_case=lambda case: typer.echo(f"  probed {case.episode_id} t={case.t} ({case.kind})", err=True),
+    )
+    typer.echo(to_markdown(stage_table(report.rows)), nl=False)
+    skipped = ", ".join(f"{why}: {n}" for why, n in report.skipped.items()) or "none"
+    typer.echo(f"{report.cases} cases, {len(report.rows)} readings; skipped: {skipped}")
+    typer.echo(f"wrote {len(report.files)} files to {out}")

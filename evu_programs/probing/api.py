@@ -1,0 +1,36 @@
+"""Choosing the probing LM: the model a run was played with, unless the user names another."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import dspy
+
+from evu_programs.errors import EvuError
+from evu_programs.lm.configure import make_lm
+from evu_programs.lm.local import is_local_model
+from evu_programs.runs.store import load_manifest
+
+__all__ = ["probe_lm", "run_model"]
+
+
+def run_model(run_dir: Path) -> str | None:
+    """The model string recorded in a run's manifest, as `--model` would spell it."""
+    manifest = load_manifest(Path(run_dir))
+    if manifest is None:
+        return None
+    model = manifest.model
+    return f"local:{model.split('/', 1)[1]}" if is_local_model(model) else model
+
+
+def probe_lm(run_dirs: Sequence[Path], model: str | None = None) -> dspy.BaseLM:
+    """A `dspy.LM` for probing: `model`, else the runs' own model (they must agree)."""
+    if model is None:
+        models = {m for m in (run_model(Path(d)) for d in run_dirs) if m}
+        if len(models) > 1:
+            raise EvuError(
+                f"the runs used different models ({', '.join(sorted(models))}); pick one with --model"
+            )
+        model = next(iter(models), "local")
+    return make_lm(model, max_tokens=256)
