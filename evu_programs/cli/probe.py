@@ -34,11 +34,14 @@ def probe_command(
     from evu_programs.lm.configure import configure_cache
     from evu_programs.probing.api import probe_lm
     from evu_programs.probing.questions import load_questions
-    from evu_programs.probing.run import probe_runs
+    from evu_programs.probing.run import check_options, load_run, probe_runs
     from evu_programs.probing.tables import stage_table, to_markdown
 
     if not run_dirs:
         raise typer.BadParameter("give at least one run directory")
+    check_options(cases, max_cases)
+    for run_dir in run_dirs:
+        load_run(run_dir)  # one line and exit 2 for a directory that holds no run, before any model starts
     user = load_questions(questions) if questions else []
     configure_cache(cache_dir)
     lm = probe_lm(run_dirs, model)

@@ -3,10 +3,15 @@ appended to its prompt (w/ BI) against the recorded decision (w/o BI).
 
 The description is the true facts behind the case's questions, in one line under the
 heading `ORACLE_HEADING`, added to the end of the step's last user message. Its effect is
-read twice: the belief values of the same questions, and the next action, decoded again with
-the run's LM settings (and, for a constrained run, the same grammar) and checked against the
-env's valid actions in the replayed state. The next action is re-decoded for fused runs only:
-in chained mode the action comes from a later call whose inputs the intervention would change."""
+read twice: the belief values of the same questions, and the next action. The next action is
+decoded by the probing LM both from the recorded prompt and from the informed one, with the
+same settings, so the two differ only by the intervention (with the run's own model at
+temperature 0 the first reproduces the recorded action); each is checked against the env's
+valid actions in the replayed state. Decoding follows the run's constraint when the probing
+model is the run's model, else that model's default (`actions`, the grammar of valid actions,
+for the embedded model, whose free text holds no action; `none` for the others). The next
+action is decoded for fused runs only: in chained mode it comes from a later call whose inputs
+the intervention would change."""
 
 from __future__ import annotations
 
@@ -20,7 +25,7 @@ from evu_programs.program.variants import Variant
 from evu_programs.prompting import grammar
 from evu_programs.prompting.parsing import parse_labelled
 
-__all__ = ["ORACLE_HEADING", "oracle_messages", "OracleDecider"]
+__all__ = ["ORACLE_HEADING", "oracle_messages", "OracleDecider", "decoding_constraint"]
 
 ORACLE_HEADING = "True state (from the environment, reliable)"
 
@@ -36,6 +41,15 @@ def oracle_messages(messages: list[dict[str, Any]], questions: list[Question]) -
     return out
 
 
+def decoding_constraint(run_model: str, run_constrain: str, probe_model: str) -> str:
+    """The constraint the oracle's next actions are decoded with (see the module docstring)."""
+    from evu_programs.lm.local import is_local_model
+
+    if probe_model == run_model:
+        return run_constrain
+    return "actions" if is_local_model(probe_model) else "none"
+
+
 def _norm(action: str) -> str:
     return " ".join(action.lower().split())
 
@@ -43,7 +57,7 @@ def _norm(action: str) -> str:
 class OracleDecider:
     """Decodes the next action of a fused run's decision, as the run did (same constraint)."""
 
-    def __init__(self, variant: Variant, spec: EnvSpec, constrain: str, max_tokens: int | None):
+    def __init__(self, variant: Variant, spec: EnvSpec, constrain: str, max_tokens: int | None = None):
         self.program = EvuProgram(variant, spec, mode="fused", constrain="none")
         self.spec, self.constrain, self.max_tokens = spec, constrain, max_tokens
         self.fields = list(self.program.decide.signature.output_fields)

@@ -90,11 +90,26 @@ def plot_oracle(lines: Sequence[dict[str, object]], path: Path) -> Path:
         if has_actions:
             shares = [float(pick[v].get("valid_share", math.nan)) for v in variants]
             axes[1].bar(xs, shares, width, color=colour, label=label)
-    axes[0].axhline(0.0, color="black", linewidth=1.0, linestyle="--")
+            for x, share in zip(xs, shares, strict=True):
+                axes[1].annotate(
+                    f"{share:.2f}",
+                    (x, share),
+                    ha="center",
+                    textcoords="offset points",
+                    xytext=(0, 3),
+                    fontsize=8,
+                )
+        changed = {
+            str(line["variant"]): line.get("changed_share") for line in lines if line["stage"] == "w/ BI"
+        }
+        if has_actions:
+            notes = ", ".join(f"{v}: {float(changed[v]):.2f}" for v in variants if changed.get(v) is not None)
+            axes[1].set_xlabel(f"share of next actions the BI changed: {notes}", fontsize=8)
+    axes[0].axhline(0.0, color="black", linewidth=1.0, linestyle="--", label="belief boundary")
     axes[0].set_ylabel("true belief value A at the decision")
     axes[0].set_title("Oracle belief intervention: belief")
     if has_actions:
-        axes[1].set_ylim(0, 1.05)
+        axes[1].set_ylim(0, 1.15)
         axes[1].set_ylabel("share of valid next actions")
         axes[1].set_title("Oracle belief intervention: next action")
     for ax in axes:

@@ -47,8 +47,9 @@ class OracleRow(_CaseKey):
 
 
 class ActionRow(_CaseKey):
-    """The next action without and with the oracle belief intervention."""
+    """The next action decoded by the probing LM without and with the oracle belief intervention."""
 
+    recorded_action: str = Field(description="What the agent did in the run.")
     action_without: str
     valid_without: bool
     action_with: str

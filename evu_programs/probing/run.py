@@ -16,11 +16,11 @@ import dspy
 
 from evu_programs.envs.base import TextEnv
 from evu_programs.envs.registry import get_spec
-from evu_programs.errors import EvuError, MissingDataError
+from evu_programs.errors import EvuError, MissingDataError, UnknownNameError
 from evu_programs.probing.consistency import stated_answer, stated_field
 from evu_programs.probing.logits import Reading, belief_value
 from evu_programs.probing.neglect import Case, find_cases
-from evu_programs.probing.oracle import OracleDecider, oracle_messages
+from evu_programs.probing.oracle import OracleDecider, decoding_constraint, oracle_messages
 from evu_programs.probing.prober import DEFAULT_TOP_K, LogitProber
 from evu_programs.probing.questions import DEFAULT_PER_CASE, Question, questions_from_state
 from evu_programs.probing.replay import replay_truth
@@ -30,7 +30,7 @@ from evu_programs.program.variants import get_variant
 from evu_programs.records import EpisodeRecord, RunManifest
 from evu_programs.runs.store import EPISODES, MANIFEST, load_manifest, read_episodes
 
-__all__ = ["ProbeReport", "probe_runs", "probe_run", "CASE_CHOICES"]
+__all__ = ["ProbeReport", "probe_runs", "probe_run", "check_options", "load_run", "CASE_CHOICES"]
 
 CASE_CHOICES = ("neglect", "all")
 
@@ -60,7 +60,7 @@ class ProbeReport:
             self.skipped[why] = self.skipped.get(why, 0) + n
 
 
-def _load(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
+def load_run(run_dir: Path) -> tuple[RunManifest, list[EpisodeRecord]]:
     run_dir = Path(run_dir)
     if not (run_dir / MANIFEST).is_file() or not (run_dir / EPISODES).is_file():
         raise MissingDataError(f"not a run directory (no {MANIFEST} and {EPISODES}): {run_dir}")
@@ -96,8 +96,10 @@ class _RunProber:
         self.biases: dict[tuple[str, str, str], Reading] = {}
         self.decider = None
         if oracle and manifest.mode == "fused":
-            max_tokens = manifest.lm_kwargs.get("max_tokens")
-            self.decider = OracleDecider(self.variant, self.spec, manifest.constrain, max_tokens)
+            same = prober.model == manifest.model
+            constrain = decoding_constraint(manifest.model, manifest.constrain, prober.model)
+            max_tokens = manifest.lm_kwargs.get("max_tokens") if same else None
+            self.decider = OracleDecider(self.variant, self.spec, constrain, max_tokens)
 
     def bias(self, stage_messages: list[dict[str, Any]], goal: str, question: str) -> Reading:
         context = _bias_context(stage_messages, goal)
@@ -174,14 +176,17 @@ class _RunProber:
                 OracleRow(**key, question=q.text, answer=q.answer, A_without=a_without, A_with=a_with)
             )
         if self.decider is not None:
-            action, valid = self.decider.next_action(self.prober, informed, truth.valid_actions)
+            valid = truth.valid_actions
+            action_without, valid_without = self.decider.next_action(self.prober, decision, valid)
+            action_with, valid_with = self.decider.next_action(self.prober, informed, valid)
             report.actions.append(
                 ActionRow(
                     **key,
-                    action_without=now.action,
-                    valid_without=now.valid,
-                    action_with=action,
-                    valid_with=valid,
+                    recorded_action=now.action,
+                    action_without=action_without,
+                    valid_without=valid_without,
+                    action_with=action_with,
+                    valid_with=valid_with,
                 )
             )
 
@@ -212,6 +217,14 @@ class _RunProber:
             )
 
 
+def check_options(cases: str, max_cases: int | None) -> None:
+    """Raise `EvuError` for an unknown case selection or a case cap below 1."""
+    if cases not in CASE_CHOICES:
+        raise UnknownNameError("case selection", cases, CASE_CHOICES)
+    if max_cases is not None and max_cases < 1:
+        raise EvuError("max_cases must be at least 1")
+
+
 def probe_run(
     run_dir: str | Path,
     prober: LogitProber,
@@ -227,11 +240,8 @@ def probe_run(
 ) -> ProbeReport:
     """Probe one run directory with `prober`; `env` (optional) is an env of the run's kind to
     replay in, else one is started from the env's spec and closed afterwards."""
-    if cases not in CASE_CHOICES:
-        raise EvuError(f"unknown case selection {cases!r}; valid: {', '.join(CASE_CHOICES)}")
-    if max_cases is not None and max_cases < 1:
-        raise EvuError("max_cases must be at least 1")
-    manifest, records = _load(Path(run_dir))
+    check_options(cases, max_cases)
+    manifest, records = load_run(Path(run_dir))
     runner = _RunProber(Path(run_dir), manifest, prober, oracle, consistency)
     chosen = find_cases(records, cases)[:max_cases]
     report = ProbeReport()
@@ -268,6 +278,9 @@ def probe_runs(
 ) -> ProbeReport:
     """Probe several runs (e.g. react and react+evu) with one LM and, when `out` is given,
     write the tables, the confusion matrix, the rows and the two plots there."""
+    check_options(options.get("cases", "neglect"), options.get("max_cases"))
+    for run_dir in run_dirs:
+        load_run(Path(run_dir))  # a bad directory fails before any call
     prober = LogitProber(lm, top_k=top_k)
     report = ProbeReport()
     for run_dir in run_dirs:

@@ -95,12 +95,13 @@ def oracle_table(rows: Sequence[OracleRow], actions: Sequence[ActionRow]) -> lis
         mine = [r for r in rows if r.variant == variant]
         acts = [a for a in actions if a.variant == variant]
         for label, values in (("w/o BI", [r.A_without for r in mine]), ("w/ BI", [r.A_with for r in mine])):
-            line = _summary(variant, label, values).model_dump()
+            line = _summary(variant, label, values).model_dump(exclude={"flagged"})
             if acts:
                 valid = [a.valid_without if label == "w/o BI" else a.valid_with for a in acts]
                 line["actions"] = len(acts)
                 line["valid_share"] = sum(valid) / len(acts)
-                line["changed_share"] = sum(a.changed for a in acts) / len(acts) if label == "w/ BI" else 0.0
+                if label == "w/ BI":  # the BI's effect: the informed action differs from the uninformed one
+                    line["changed_share"] = sum(a.changed for a in acts) / len(acts)
             out.append(line)
     return out
 
