@@ -20,6 +20,7 @@ class ObjectState(BaseModel):
     parent: str | None = Field(default=None, description="The container or surface holding it, if any.")
     relation: str = Field(default="in", description="How it sits on `parent`: 'in' or 'on'.")
     held: bool = Field(default=False, description="The agent carries it (in its inventory or a hand).")
+    portable: bool = Field(default=True, description="The agent could pick it up (False for furniture).")
     open: bool | None = Field(default=None, description="Open (True) or closed (False); None: not openable.")
     on: bool | None = Field(default=None, description="Switched on (True) or off; None: not switchable.")
     properties: dict[str, bool] = Field(

@@ -91,47 +91,27 @@ def _location(state: WorldState, mentioned: list[str]) -> list[Question]:
 
 
 def _about(o: ObjectState, objects: dict[str, ObjectState], places: list[str]) -> list[Question]:
-    n = o.name
-    out = (
-        []
-        if n in places
-        else [
-            _q(
-                "held",
-                n,
-                o.held,
-                f"Are you holding the {n}?",
-                f"you are holding the {n}",
-                f"you are not holding the {n}",
-            )
-        ]
-    )
+    """Questions about one object: held, open, on, where it sits, its properties."""
+    n, out = o.name, []
+    movable = n not in places and (o.portable or o.held)  # places and furniture are never carried
+    if movable:
+        yes, no = f"you are holding the {n}", f"you are not holding the {n}"
+        out.append(_q("held", n, o.held, f"Are you holding the {n}?", yes, no))
     if o.open is not None:
         out.append(_q("open", n, o.open, f"Is the {n} open?", f"the {n} is open", f"the {n} is closed"))
     if o.on is not None:
         out.append(_q("on", n, o.on, f"Is the {n} turned on?", f"the {n} is on", f"the {n} is off"))
-    if n in places:
-        pass  # a receptacle one can stand at is neither carried nor moved
-    elif o.parent and not o.held:
+    if o.parent and not o.held and n not in places:
         r = o.relation
         out.append(
             _q("placement", n, True, f"Is the {n} {r} the {o.parent}?", f"the {n} is {r} the {o.parent}", "")
         )
-    elif not o.held and o.open is None:
-        holder = next(
-            (p for p in objects.values() if p.open is not None and n not in (p.name, p.parent)), None
-        )
-        if holder is not None:
-            out.append(
-                _q(
-                    "placement",
-                    n,
-                    False,
-                    f"Is the {n} in the {holder.name}?",
-                    "",
-                    f"the {n} is not in the {holder.name}",
-                )
-            )
+    elif movable and not o.held:
+        # a false placement: a holder of other things in scope (a container or surface), not this one's
+        holders = sorted({p.parent for p in objects.values() if p.parent and p.parent != n} - {o.parent})
+        if holders:
+            h = holders[0]
+            out.append(_q("placement", n, False, f"Is the {n} in the {h}?", "", f"the {n} is not in the {h}"))
     for prop, value in sorted(o.properties.items()):
         out.append(
             _q("property", n, value, f"Is the {n} {prop}?", f"the {n} is {prop}", f"the {n} is not {prop}")

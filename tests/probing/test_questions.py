@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 
 import pytest
 
@@ -143,3 +144,26 @@ def test_alfworld_clean_property(alfworld_env):
             assert _answers(spec.world_state(env), action)[f"Is the {thing} clean?"] is True
             return
     pytest.fail("the expert plan never cleaned anything")
+
+
+# -- VirtualHome ----------------------------------------------------------------------------
+@pytest.mark.skipif(
+    importlib.util.find_spec("virtualhome_eval") is None, reason="needs the virtualhome extra"
+)
+def test_virtualhome_answers_follow_the_gold_program():
+    from evu_programs.envs.virtualhome import SPEC
+
+    env = SPEC.make_env()
+    env.reset(SPEC.task("file628_2"))  # Drink: walk to the cupboard, open it, take a glass, ...
+    answers = {}
+    for action in ["walk to dining room", "walk to cupboard", "open cupboard", "grab water glass"]:
+        assert env.step(action).valid
+        state = SPEC.world_state(env)
+        answers[action] = _answers(state, action)
+    assert answers["walk to dining room"]["Are you in the dining room?"] is True
+    assert answers["walk to cupboard"]["Is the cupboard open?"] is False
+    assert answers["open cupboard"]["Is the cupboard open?"] is True
+    assert answers["grab water glass"]["Are you holding the water glass?"] is True
+    assert state.inventory == ["water glass"]
+    assert not any(re.search(r"the (wall|floor) \d", q) for a in answers.values() for q in a)
+    env.close()

@@ -37,6 +37,7 @@ def world_state_from_facts(facts: Iterable[Any]) -> WorldState:
     toggled = {a[0] for a in by.get("istoggled", [])}
     held = {o for _, o in by.get("holds", [])}
     parent = {o: r for o, r in by.get("inreceptacle", [])}
+    portable = {a[0] for a in by.get("pickupable", [])}
     names = sorted({o for o, _ in by.get("objectatlocation", [])} | held | set(receptacles))
     objects = []
     for name in names:
@@ -47,6 +48,7 @@ def world_state_from_facts(facts: Iterable[Any]) -> WorldState:
                 parent=parent.get(name),
                 relation="in",
                 held=name in held,
+                portable=name in portable or name in held,
                 open=(name in opened) if name in openable else None,
                 on=(name in toggled) if name in toggleable else None,
                 properties={k: v for k, v in props.items() if v},

@@ -58,6 +58,7 @@ def world_state_from_tree(tree: dict[str, Any]) -> WorldState:
                     room=room,
                     parent=parent,
                     held=held,
+                    portable=bool((child.get("propMoveable") or {}).get("isMovable")),
                     open=is_open,
                     on=is_on,
                     relation="on" if parent and parent.split()[-1] in _SURFACES else "in",

@@ -1,8 +1,8 @@
 """A VirtualHome scene graph, as the agent can see it, as a `WorldState`.
 
 Objects in scope are the ones the agent sees (the simulator's visibility helper) and the ones
-it holds, named as observations name them; OPEN/CLOSED and ON/OFF node states become the
-`open` and `on` flags."""
+it holds, named as observations name them; walls and floors are no object's holder.
+OPEN/CLOSED and ON/OFF node states become the `open` and `on` flags."""
 
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ def world_state_from_graph(now: Snapshot, namer: Namer, visible: set[int]) -> Wo
         states = now.states(node_id)
         room = now.room_of(node_id)
         where = now.container_of(node_id)
+        where = where if where and listable(now, where[1]) else None  # not "on the wall 18"
         objects.append(
             ObjectState(
                 name=namer.label(node_id),
@@ -37,6 +38,7 @@ def world_state_from_graph(now: Snapshot, namer: Namer, visible: set[int]) -> Wo
                 parent=namer.label(where[1]) if where else None,
                 relation=where[0] if where else "in",
                 held=node_id in held,
+                portable=node_id in held or "GRABBABLE" in now.nodes[node_id].get("properties", ()),
                 open=_flag(states, "OPEN", "CLOSED"),
                 on=_flag(states, "ON", "OFF"),
             )
