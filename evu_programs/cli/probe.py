@@ -32,10 +32,10 @@ def probe_command(
 ) -> None:
     """Probe beliefs at each stage of the chosen steps; write tables, a confusion matrix and two plots."""
     from evu_programs.lm.configure import configure_cache
-    from evu_programs.probing.api import probe_lm
+    from evu_programs.probing.model import probe_lm
     from evu_programs.probing.questions import load_questions
     from evu_programs.probing.run import check_options, load_run, probe_runs
-    from evu_programs.probing.tables import stage_table, to_markdown
+    from evu_programs.probing.tables import consistency_table, oracle_table, stage_table, to_markdown
 
     if not run_dirs:
         raise typer.BadParameter("give at least one run directory")
@@ -59,6 +59,17 @@ def probe_command(
         on_case=lambda case: typer.echo(f"  probed {case.episode_id} t={case.t} ({case.kind})", err=True),
     )
     typer.echo(to_markdown(stage_table(report.rows)), nl=False)
+    for line in oracle_table(report.oracle, report.actions):
+        extra = f", valid next actions {line['valid_share']:.2f}" if "valid_share" in line else ""
+        typer.echo(
+            f"oracle {line['variant']} {line['stage']}: mean A {line['mean_A']:+.2f} (n={line['n']}){extra}"
+        )
+    for variant, entry in consistency_table(report.consistency).items():
+        matrix = "; ".join(
+            f"probe {p}: " + ", ".join(f"{s} {n}" for s, n in row.items())
+            for p, row in entry["matrix"].items()
+        )
+        typer.echo(f"consistency {variant}: {matrix}")
     skipped = ", ".join(f"{why}: {n}" for why, n in report.skipped.items()) or "none"
     typer.echo(f"{report.cases} cases, {len(report.rows)} readings; skipped: {skipped}")
     typer.echo(f"wrote {len(report.files)} files to {out}")

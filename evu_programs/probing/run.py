@@ -23,11 +23,11 @@ from evu_programs.probing.neglect import Case, find_cases
 from evu_programs.probing.oracle import OracleDecider, decoding_constraint, oracle_messages
 from evu_programs.probing.prober import DEFAULT_TOP_K, LogitProber
 from evu_programs.probing.questions import DEFAULT_PER_CASE, Question, questions_from_state
-from evu_programs.probing.replay import replay_truth
+from evu_programs.probing.replay import StepTruth, replay_truth
 from evu_programs.probing.rows import ActionRow, ConsistencyRow, OracleRow, ProbeRow
-from evu_programs.probing.stages import decision_messages, stage_contexts
+from evu_programs.probing.stages import StageContext, decision_messages, stage_contexts
 from evu_programs.program.variants import get_variant
-from evu_programs.records import EpisodeRecord, RunManifest
+from evu_programs.records import EpisodeRecord, RunManifest, StepRecord
 from evu_programs.runs.store import EPISODES, MANIFEST, load_manifest, read_episodes
 
 __all__ = ["ProbeReport", "probe_runs", "probe_run", "check_options", "load_run", "CASE_CHOICES"]
@@ -112,11 +112,12 @@ class _RunProber:
         self,
         record: EpisodeRecord,
         case: Case,
-        truth: Any,
+        truth: StepTruth,
         user: Sequence[Question],
         per_case: int,
         report: ProbeReport,
     ) -> None:
+        """Probe one case: every question at every stage, then the oracle and the consistency check."""
         before, now = record.trajectory[case.t - 1], record.trajectory[case.t]
         stages = stage_contexts(self.variant, self.manifest.mode, before, now)
         if not stages:
@@ -165,7 +166,19 @@ class _RunProber:
         if self.do_consistency:
             self._consistency(key, questions, stages, by_stage, now, report)
 
-    def _oracle(self, key, decision, questions, goal, stages, by_stage, now, truth, report) -> None:
+    def _oracle(
+        self,
+        key: dict[str, Any],
+        decision: list[dict[str, Any]],
+        questions: list[Question],
+        goal: str,
+        stages: list[StageContext],
+        by_stage: dict[str, dict[str, Reading]],
+        now: StepRecord,
+        truth: StepTruth,
+        report: ProbeReport,
+    ) -> None:
+        """A without and with the true state at the decision of step t, and the next actions."""
         informed = oracle_messages(decision, questions)
         without = next(s.stage for s in stages if s.messages == decision)  # the step's own prompt
         for q in questions:
@@ -190,7 +203,16 @@ class _RunProber:
                 )
             )
 
-    def _consistency(self, key, questions, stages, by_stage, now, report) -> None:
+    def _consistency(
+        self,
+        key: dict[str, Any],
+        questions: list[Question],
+        stages: list[StageContext],
+        by_stage: dict[str, dict[str, Reading]],
+        now: StepRecord,
+        report: ProbeReport,
+    ) -> None:
+        """The probed answer against what the step's belief state (or thought) says."""
         name = stated_field(now.fields)
         if name is None:
             return
