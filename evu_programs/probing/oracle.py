@@ -11,7 +11,8 @@ valid actions in the replayed state. Decoding follows the run's constraint when 
 model is the run's model, else that model's default (`actions`, the grammar of valid actions,
 for the embedded model, whose free text holds no action; `none` for the others). The next
 action is decoded for fused runs only: in chained mode it comes from a later call whose inputs
-the intervention would change."""
+the intervention would change (there the decision prompt is the step's first call, which for a
+strict Estimate does not show o_t, so chained runs are best probed without the oracle)."""
 
 from __future__ import annotations
 
