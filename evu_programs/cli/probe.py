@@ -21,7 +21,9 @@ def probe_command(
         str | None, typer.Option(help="'local' or a LiteLLM model that serves logprobs (default: the run's)")
     ] = None,
     cases: Annotated[str, typer.Option(help="neglect (observational-neglect steps) or all")] = "neglect",
-    max_cases: Annotated[int | None, typer.Option(help="probe at most N cases per run")] = None,
+    max_cases: Annotated[
+        int | None, typer.Option(help="at most N cases per run, spread over its episodes")
+    ] = None,
     per_case: Annotated[int, typer.Option(help="generated questions per case")] = 4,
     questions: Annotated[Path | None, typer.Option(help="JSON list of your own questions")] = None,
     top_k: Annotated[int, typer.Option(help="top logprobs read per probe (1-20)")] = 20,

@@ -239,6 +239,23 @@ class _RunProber:
             )
 
 
+def _spread(found: list[Case], limit: int | None) -> list[Case]:
+    """At most `limit` cases taken round-robin over the episodes (so a cap samples every episode),
+    returned in episode and step order."""
+    if limit is None or len(found) <= limit:
+        return found
+    queues: dict[str, list[Case]] = {}
+    for case in found:
+        queues.setdefault(case.episode_id, []).append(case)
+    picked: list[Case] = []
+    while len(picked) < limit:
+        for queue in queues.values():
+            if queue and len(picked) < limit:
+                picked.append(queue.pop(0))
+    order = {id(c): i for i, c in enumerate(found)}
+    return sorted(picked, key=lambda c: order[id(c)])
+
+
 def check_options(cases: str, max_cases: int | None) -> None:
     """Raise `EvuError` for an unknown case selection or a case cap below 1."""
     if cases not in CASE_CHOICES:
@@ -265,7 +282,7 @@ def probe_run(
     check_options(cases, max_cases)
     manifest, records = load_run(Path(run_dir))
     runner = _RunProber(Path(run_dir), manifest, prober, oracle, consistency)
-    chosen = find_cases(records, cases)[:max_cases]
+    chosen = _spread(find_cases(records, cases), max_cases)
     report = ProbeReport()
     if not chosen:
         return report

@@ -53,3 +53,13 @@ def test_cases_in_episode_order_and_all_steps_mode():
     assert [c.kind for c in every] == ["step", "rejected-repeat", "step", "effect-repeat"]
     with pytest.raises(ValueError, match="neglect"):
         find_cases([first], "some")
+
+
+def test_a_case_cap_samples_every_episode():
+    from evu_programs.probing.neglect import Case
+    from evu_programs.probing.run import _spread
+
+    found = [Case(episode_id=e, t=t, kind="step") for e in "ab" for t in range(1, 5)]
+    found.append(Case(episode_id="c", t=1, kind="step"))
+    assert [(c.episode_id, c.t) for c in _spread(found, 4)] == [("a", 1), ("a", 2), ("b", 1), ("c", 1)]
+    assert _spread(found, None) == found and _spread(found, 20) == found
