@@ -14,6 +14,7 @@ from evu_programs.cli.bench import bench  # noqa: E402
 from evu_programs.cli.export import export_command  # noqa: E402
 from evu_programs.cli.listing import envs_command, variants_command  # noqa: E402
 from evu_programs.cli.optimize import optimize_command  # noqa: E402
+from evu_programs.cli.probe import probe_command  # noqa: E402
 from evu_programs.cli.report import report  # noqa: E402
 from evu_programs.cli.run import run_command  # noqa: E402
 from evu_programs.cli.view import view  # noqa: E402
@@ -37,6 +38,7 @@ app.command("export")(export_command)
 app.command("annotate")(annotate_command)
 app.command("view")(view)
 app.command("optimize")(optimize_command)
+app.command("probe")(probe_command)
 
 
 def _mount_env_commands() -> None:

@@ -13,6 +13,8 @@ from typing import Any, Protocol, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from evu_programs.envs.state import WorldState
+
 __all__ = ["Task", "EpisodeStart", "StepResult", "TextEnv", "EnvSpec", "ActionTemplate"]
 
 
@@ -135,3 +137,10 @@ class EnvSpec(ABC):
         kept after an episode and handed to any later program with the same key."""
         return (type(self).__module__, type(self).__qualname__, self.name,
                 json.dumps(options, sort_keys=True, default=repr))  # fmt: skip
+
+    def world_state(self, env: TextEnv) -> WorldState | None:
+        """The ground truth of `env`'s current state, read-only (used by the belief probes).
+
+        The default asks the env for a `world_state()` method and returns None when it has none."""
+        read = getattr(env, "world_state", None)
+        return read() if callable(read) else None
