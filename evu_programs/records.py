@@ -110,6 +110,10 @@ class RunManifest(BaseModel):
     generated_data: bool = Field(
         default=False, description="Tasks are offline generated games, not benchmark."
     )
+    env_options: dict[str, Any] = Field(default_factory=dict, description="Options the env was made with.")
+    env_facts: dict[str, Any] = Field(
+        default_factory=dict, description="The env's own account of its options (`EnvSpec.manifest_facts`)."
+    )
     versions: dict[str, str] = Field(default_factory=dict)
     git_revision: str | None = None
     n_tasks: int = 0

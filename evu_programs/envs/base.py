@@ -102,3 +102,8 @@ class EnvSpec(ABC):
     def template_context(self) -> dict[str, Any]:
         """Extra variables for this env's jinja2 templates."""
         return {}
+
+    def manifest_facts(self, **options: Any) -> dict[str, Any]:
+        """What a run's manifest records about this env under `options` (the env options), e.g.
+        VirtualHome's goal source; defaults filled in, so a run without options says them too."""
+        return {}

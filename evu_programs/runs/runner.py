@@ -176,6 +176,8 @@ def run(
         constrain=constraint,
         cache_dir=str(cache_dir) if cache_dir else None,
         generated_data=any(t.generated for t in chosen),
+        env_options=dict(env_options or {}),
+        env_facts=spec.manifest_facts(**(env_options or {})),
         versions=_versions(),
         git_revision=_git_revision(),
         n_tasks=len(chosen),

@@ -6,9 +6,11 @@ becomes (`[PUTIN] <cup> (1000) <dishwasher> (1001)`), and `also` other wordings 
 each mapped to the simulator action of the same name where one exists ("rinse" -> `[RINSE]`).
 
 The first block is the VirtualHome grammar of the paper. The `extension` verbs cover what the
-shipped gold programs do that the paper's list cannot say (lying on a bed, reading, touching,
-putting clothes on or off, squeezing), plus "look around", which only re-describes the room and
-never reaches the simulator.
+shipped gold programs do that the paper's list cannot say (finding an object, lying on a bed,
+reading, touching, putting clothes on or off, squeezing), plus "look around", which only
+re-describes the room and never reaches the simulator. "find" is the simulator's FIND: like
+walking to the object, except that when the object is already within reach the agent steps up to
+it and stays next to everything else it stood by (walking would leave those behind).
 """
 
 from __future__ import annotations
@@ -120,6 +122,13 @@ VERBS: tuple[Verb, ...] = (
     ),
     Verb("turn to OBJ", "TURNTO", "face an object", "You turn to the {0}.", {"face OBJ": "TURNTO"}),
     # beyond the paper's list: what the shipped programs also do
+    Verb(
+        "find OBJ",
+        "FIND",
+        "go to an object; next to it already, step up to it without leaving the rest",
+        "You find the {0}.",
+        extension=True,
+    ),
     Verb("lie on OBJ", "LIE", "", "You lie on the {0}.", extension=True),
     Verb("read OBJ", "READ", "a held book or paper", "You read the {0}.", extension=True),
     Verb("touch OBJ", "TOUCH", "", "You touch the {0}.", {"pet OBJ": "TOUCH"}, extension=True),

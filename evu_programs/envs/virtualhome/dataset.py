@@ -7,19 +7,24 @@ description line, blank lines, then one script line per step such as
 The file notation `(1.229)` means "instance 229 of the graph"; the simulator wants `(229)`, so
 every line is rewritten on load.
 
-Split rule (deterministic, no randomness):
+Split rule (deterministic, no randomness). The default splits hold the programs the benchmark
+annotated with a goal (`annotated.py`: 342 programs, of which 4 are annotated with no goal at all
+and left out), so a default split is always scored by the annotated goals:
 
-- **unseen**: every program whose title is held out, a title being held out when the SHA-256 of
-  "unseen:" + the lower-cased title, read as an integer, is divisible by 4 (6 of the 26 titles,
-  101 programs: Change TV channel, Cook some food, Get some water, Pet cat, Relax on sofa,
+- **unseen**: every such program whose title is held out, a title being held out when the
+  SHA-256 of "unseen:" + the lower-cased title, read as an integer, is divisible by 4 (6 of the
+  26 titles: Change TV channel, Cook some food, Get some water, Pet cat, Relax on sofa,
   Take shower);
 - **seen**: of the remaining titles, the programs at positions 5, 10, 15, ... (1-based) when the
   programs of one title are sorted by file number and variant (`file17_1` < `file17_2` < `file102_1`);
 - **train**: everything else.
 
-That gives 341 train, 76 seen and 101 unseen tasks (20 titles in train and seen, 6 in unseen).
+That gives 225 train, 47 seen and 66 unseen tasks (20 titles in train, 16 of them also in seen,
+6 in unseen), and 180 unannotated programs.
 
 So `seen` tasks share their title (the kind of activity) with training tasks, `unseen` ones do not.
+The other programs (no annotation, or an empty one) form the split **unannotated**, which only
+the derived goals can score (env option `goals="derived"`, see `goals.py`).
 """
 
 from __future__ import annotations
@@ -32,13 +37,27 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+from evu_programs.envs.virtualhome.annotated import annotated_goals
 from evu_programs.envs.virtualhome.sim import dataset_dir
 from evu_programs.errors import MissingDataError
 
-__all__ = ["SCENE", "SPLITS", "Program", "programs", "program", "load_graphs", "split_of", "held_out_title"]
+__all__ = [
+    "SCENE",
+    "SPLITS",
+    "UNANNOTATED",
+    "annotated",
+    "Program",
+    "programs",
+    "program",
+    "load_graphs",
+    "split_of",
+    "held_out_title",
+]
 
 SCENE = "TrimmedTestScene1_graph"
-SPLITS = ("train", "seen", "unseen")
+SPLITS = ("train", "seen", "unseen", "unannotated")
+#: the split whose programs have no (or an empty) annotated goal
+UNANNOTATED = "unannotated"
 _INSTANCE = re.compile(r"\((\d+)\.(\d+)\)")
 _STEM = re.compile(r"^file(\d+)_(\d+)$")
 
@@ -124,12 +143,21 @@ def held_out_title(title: str) -> bool:
     return int(digest, 16) % 4 == 0
 
 
+def annotated(locator: str) -> bool:
+    """Whether program `locator` has a non-empty annotated goal (the default splits' programs)."""
+    goals = annotated_goals(program(locator).stem)
+    return goals is not None and goals.size > 0
+
+
 @cache
 def _splits() -> dict[str, str]:
     by_title: dict[str, list[Program]] = {}
-    for p in programs():
-        by_title.setdefault(p.title, []).append(p)
     assigned = {}
+    for p in programs():
+        if annotated(p.locator):
+            by_title.setdefault(p.title, []).append(p)
+        else:
+            assigned[p.locator] = UNANNOTATED
     for title, group in by_title.items():
         for position, p in enumerate(sorted(group, key=lambda q: q.sort_key), start=1):
             if held_out_title(title):
@@ -140,7 +168,7 @@ def _splits() -> dict[str, str]:
 
 
 def split_of(locator: str) -> str:
-    """The split ("train", "seen" or "unseen") program `locator` belongs to."""
+    """The split ("train", "seen", "unseen" or "unannotated") program `locator` belongs to."""
     return _splits()[program(locator).locator]
 
 

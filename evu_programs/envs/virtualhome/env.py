@@ -5,8 +5,13 @@ graph ids (`naming.py`: held, then next to the agent, then visible, then anywher
 ties), and the resulting script line runs through the simulator's `ScriptExecutor` one step at
 a time on an `EnvironmentState` that selects objects by id. A command the simulator refuses (or
 that names no known verb or object) changes nothing, answers "Nothing happens." with
-`valid=False`, and the episode goes on. The score is the share of goal conditions met
-(`goals.py`); the episode is done, and a success, when all are met.
+`valid=False` (its `info["error"]` says what kind of refusal it was), and the episode goes on.
+
+The goal comes from the env option `goals` (`episode.py`): the benchmark's annotated goals by
+default (`annotated.py`: node and edge goals that must hold, action goals that must have been
+done in order), or the conditions derived from the program's final graph (`goals="derived"`,
+`goals.py`). The score is the share of goals met; the episode is done, and a success, when all
+are met.
 
 `valid_actions()` lists, for the current state, the commands the simulator would accept:
 walking to each room and visible object, and every one- and two-object command on visible or
@@ -17,135 +22,30 @@ walking to objects out of sight is also allowed and not listed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 from evu_programs.envs.base import EpisodeStart, StepResult, Task
-from evu_programs.envs.virtualhome import dataset
-from evu_programs.envs.virtualhome.actions import (
-    LOOK_AROUND,
-    VERBS,
-    parse_action,
-    script_line,
-    verb_for_script,
-)
-from evu_programs.envs.virtualhome.goals import Condition, GoalChecker, derive_conditions
-from evu_programs.envs.virtualhome.graph import Snapshot
-from evu_programs.envs.virtualhome.naming import Namer
-from evu_programs.envs.virtualhome.observe import (
-    NOTHING_HAPPENS,
-    changes,
-    listable,
-    room_view,
-    status,
-    visible_ids,
-)
+from evu_programs.envs.virtualhome.actions import LOOK_AROUND, VERBS, parse_action, script_line
+from evu_programs.envs.virtualhome.episode import DEFAULT_GOALS, Episode, Scene, check_goals, scene
+from evu_programs.envs.virtualhome.expert import expert_commands
+from evu_programs.envs.virtualhome.observe import NOTHING_HAPPENS, changes, listable, room_view, status
 from evu_programs.envs.virtualhome.sim import load_sim
 from evu_programs.errors import EvuError
 
 __all__ = ["VirtualHomeEnv", "Scene", "scene"]
 
 
-@dataclass
-class Scene:
-    """What one program's episodes share: graphs, names and goal conditions (read-only)."""
-
-    program: dataset.Program
-    graph: Any  # the simulator's EnvironmentGraph of the initial state
-    init: Snapshot
-    namer: Namer
-    conditions: list[Condition]
-    checker: GoalChecker
-
-
-@lru_cache(maxsize=16)
-def scene(locator: str) -> Scene:
-    """Load (and cache) the scene of program `locator`."""
-    sim = load_sim()
-    prog = dataset.program(locator)
-    init_dict, final_dict = dataset.load_graphs(prog.locator)
-    init, final = Snapshot.from_dict(init_dict), Snapshot.from_dict(final_dict)
-    namer = Namer(init_dict["nodes"])
-    conditions = derive_conditions(init, final, prog.lines)
-    checker = GoalChecker(conditions, init, namer.instances, namer.class_of)
-    graph = sim.environment.EnvironmentGraph(init_dict)
-    return Scene(prog, graph, init, namer, conditions, checker)
-
-
-@dataclass
-class _Episode:
-    """The evolving state of one episode."""
-
-    scene: Scene
-    state: Any = None  # the simulator's EnvironmentState
-    now: Snapshot | None = None
-    visible: set[int] = field(default_factory=set)
-    score: float = 0.0
-    success: bool = False
-    _visible_key: Any = None
-
-    def __post_init__(self) -> None:
-        sim = load_sim()
-        self.state = sim.environment.EnvironmentState(self.scene.graph, {}, instance_selection=True)
-        self.executor = sim.execution.ScriptExecutor(self.scene.graph, {})
-        self._observe(self.scene.init)
-
-    def _observe(self, now: Snapshot) -> None:
-        self.now = now
-        # what the visibility helper reads: containment, hands, open containers
-        key = (
-            frozenset((a, frozenset(bs)) for (a, rel), bs in now.out.items() if rel == "INSIDE"),
-            frozenset(now.held()),
-            frozenset(i for i, n in now.nodes.items() if "OPEN" in n["states"]),
-        )
-        if key != self._visible_key:
-            self.visible, self._visible_key = visible_ids(now), key
-        self.score, self.success = self.scene.checker.score(now)
-
-    def rank(self, node_id: int) -> int:
-        me = self.now.character
-        if node_id in self.now.related(me, "HOLDS"):
-            return 0
-        if self.now.has(me, "CLOSE", node_id):
-            return 1
-        return 2 if node_id in self.visible else 3
-
-    def within_reach(self, node_id: int) -> bool:
-        """The simulator's own test of whether the agent can reach `node_id` where it stands."""
-        sim = load_sim()
-        node = self.state.get_node(node_id)
-        return node is not None and bool(sim.execution._is_character_close_to(self.state, node, 0))
-
-    def run(self, line: str, dry: bool = False) -> tuple[bool, str]:
-        """Execute (or only check) one script line; (accepted, simulator message)."""
-        sim = load_sim()
-        self.executor.info = sim.execution.ExecutionInfo()
-        try:
-            script = sim.scripts.Script([sim.scripts.parse_script_line(line, 0)])
-            if dry:
-                return bool(
-                    self.executor.check_one_step(script, self.state)
-                ), self.executor.info.get_error_string()
-            ok, new_state = self.executor.execute_one_step(script, self.state)
-        except Exception as exc:  # the simulator raises on some impossible requests
-            return False, f"{type(exc).__name__}: {exc}"
-        if ok:
-            self.state = new_state
-            self._observe(Snapshot.overlay(self.scene.init, new_state))
-        return ok, self.executor.info.get_error_string()
-
-
 class VirtualHomeEnv:
     """One VirtualHome episode at a time on the shipped TrimmedTestScene1 programs."""
 
-    def __init__(self) -> None:
+    def __init__(self, goals: str = DEFAULT_GOALS) -> None:
+        self.goals = check_goals(goals)
         load_sim()  # fail early, with the install hint, when the extra is missing
-        self._episode: _Episode | None = None
+        self._episode: Episode | None = None
 
     # -- TextEnv ------------------------------------------------------------------------------
     def reset(self, task: Task) -> EpisodeStart:
-        self._episode = _Episode(scene(_locator(task)))
+        self._episode = Episode(scene(_locator(task), self.goals))
         ep = self._episode
         observation = status(ep.now, ep.scene.namer) + "\n" + room_view(ep.now, ep.scene.namer, ep.visible)
         return EpisodeStart(goal=ep.scene.program.goal, observation=observation)
@@ -168,7 +68,9 @@ class VirtualHomeEnv:
         before, seen_before, score_before = ep.now, ep.visible, ep.score
         ok, message = ep.run(line)
         if not ok:
-            return self._invalid(message or "the simulator refused the action", script=line)
+            return self._invalid(
+                message or "the simulator refused the action", script=line, error=ep.last_error
+            )
         text = [reading.verb.feedback.format(*(namer.label(i) for i in ids))]
         text += changes(before, ep.now, namer, seen_before, ep.visible)
         text.append(status(ep.now, namer))
@@ -203,68 +105,30 @@ class VirtualHomeEnv:
         return out + [LOOK_AROUND]
 
     def expert_actions(self, task: Task) -> list[str]:
-        """The task's gold program in our grammar (played on a scratch copy of the episode).
-
-        `[FIND] X` becomes "walk to X", or nothing when X is already within reach (walking would
-        move the agent away from what else it stands next to) or the agent sits or lies;
-        `[PUTOBJBACK] X` becomes "put X on/in <where X was taken from>"; lines the grammar cannot
-        say (none in the shipped programs) are left out."""
-        sim = load_sim()
-        ep = _Episode(scene(_locator(task)))
-        namer = ep.scene.namer
-        actions = []
-        for index, raw in enumerate(ep.scene.program.lines):
-            line = sim.scripts.parse_script_line(raw, index)
-            name, ids = line.action.name, [p.instance for p in line.parameters]
-            if name == "FIND":
-                if ep.within_reach(ids[0]) or {"SITTING", "LYING"} & ep.now.states(ep.now.character):
-                    continue
-                name = "WALK"
-            elif name == "PUTOBJBACK":
-                place = ep.state.executor_data.get((sim.scripts.Action.GRAB, ids[0]))
-                if place is None:
-                    continue
-                name = "PUTBACK" if place[1] == sim.environment.Relation.ON else "PUTIN"
-                ids = [ids[0], place[0].id]
-            try:
-                _, wording = verb_for_script(name)
-            except KeyError:
-                continue
-            parts = wording.split("OBJ")
-            command = "".join(p + (namer.label(ids[k]) if k < len(ids) else "") for k, p in enumerate(parts))
-            actions.append(command.strip())
-            self._play_on(ep, command)
-        return actions
+        """The task's gold program in our grammar (`expert.py`: FIND and PUTOBJBACK need the
+        state; the program is written line by line on a scratch episode)."""
+        return expert_commands(scene(_locator(task), self.goals))
 
     def close(self) -> None:
         self._episode = None
 
     # -- helpers ------------------------------------------------------------------------------
     def conditions(self) -> list[str]:
-        """The current episode's goal conditions in words (for reports and debugging)."""
+        """The current episode's goals in words (for reports and debugging)."""
         ep = self._require()
-        return [
-            c.describe(lambda i: ep.scene.namer.label(i) if i != ep.now.character else "you")
-            for c in ep.scene.conditions
-        ]
+        return ep.scene.checker.describe(
+            lambda i: ep.scene.namer.label(i) if i != ep.now.character else "you"
+        )
 
-    @staticmethod
-    def _play_on(ep: _Episode, command: str) -> bool:
-        for reading in parse_action(command):
-            ids = [ep.scene.namer.resolve(o, ep.rank, ep.now.room_of) for o in reading.objects]
-            if all(i is not None for i in ids):
-                line = script_line(reading.script, [(ep.scene.namer.class_of[i], i) for i in ids])
-                return ep.run(line)[0]
-        return False
-
-    def _require(self) -> _Episode:
+    def _require(self) -> Episode:
         if self._episode is None:
             raise EvuError("call reset(task) before step()")
         return self._episode
 
     def _result(self, observation: str, reward: float, info: dict[str, Any]) -> StepResult:
         ep = self._require()
-        met = round(ep.score * len(ep.scene.conditions))
+        size = ep.scene.checker.size
+        met = round(ep.score * size)
         return StepResult(
             observation=observation,
             reward=reward,
@@ -272,12 +136,16 @@ class VirtualHomeEnv:
             score=ep.score,
             success=ep.success,
             valid=True,
-            info={**info, "conditions_met": met, "conditions": len(ep.scene.conditions)},
+            info={**info, "conditions_met": met, "conditions": size, "goals": ep.scene.goals},
         )
 
-    def _invalid(self, reason: str, script: str | None = None) -> StepResult:
+    def _invalid(self, reason: str, script: str | None = None, error: str = "") -> StepResult:
         ep = self._require()
-        info = {"reason": reason, **({"script": script} if script else {})}
+        info = {
+            "reason": reason,
+            **({"script": script} if script else {}),
+            **({"error": error} if error else {}),
+        }
         return StepResult(
             observation=NOTHING_HAPPENS,
             reward=0.0,

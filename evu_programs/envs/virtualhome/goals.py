@@ -1,4 +1,9 @@
-"""Goal conditions of a VirtualHome task, derived from its program's initial and final graphs.
+"""Derived goal conditions of a VirtualHome task, from its program's initial and final graphs.
+
+These are the goals of the env option `goals="derived"`, the only goals the split `unannotated`
+has. The default is the benchmark's annotated goals (`annotated.py`): derived goals also demand
+what the gold program did on the way (sitting down, holding things, facing something), which
+the task does not ask for.
 
 Derivation (one program; T = the graph ids its script lines name, plus the character):
 
@@ -16,8 +21,8 @@ Derivation (one program; T = the graph ids its script lines name, plus the chara
 3. **Fallback.** When 1 and 2 give nothing (60 of 518 programs, e.g. "Pet cat": find the cat,
    touch it), the task keeps one condition on where the program ends: the character is within
    reach of the last object its lines name that is not a body part (the simulator's own reach
-   rule: next to it, or next to something that is next to it or that it stands on), or inside
-   that room if it is a room.
+   rule: next to it, or next to something that is next to it or that it stands on; the
+   predicate REACH), or inside that room if it is a room.
 
 A condition is met in a state when it holds there AND, for 1 and 2, the state differs from the
 initial one in that respect ("the light is on" means it was switched on, not that it already was).
@@ -58,7 +63,7 @@ class Condition:
 
     kind: str  # "state" or "relation"
     subject: int
-    predicate: str  # a state name (OPEN) or a relation (ON, INSIDE, HOLDS, FACING, CLOSE)
+    predicate: str  # a state name (OPEN) or a relation (ON, INSIDE, HOLDS, FACING, CLOSE, REACH)
     target: int | None = None
     present: bool = True  # False: the state / relation must be gone
     relative: bool = True  # True: it must also differ from the initial graph
@@ -73,7 +78,14 @@ class Condition:
         head = f"{subject} {'are' if subject == 'you' else 'is'} {'' if self.present else 'no longer '}"
         if self.kind == "state":
             return head + self.predicate.lower().replace("_", " ")
-        verb = {"ON": "on", "INSIDE": "inside", "HOLDS": "holding", "FACING": "facing", "CLOSE": "next to"}
+        verb = {
+            "ON": "on",
+            "INSIDE": "inside",
+            "HOLDS": "holding",
+            "FACING": "facing",
+            "CLOSE": "next to",
+            "REACH": "within reach of",
+        }
         return f"{head}{verb[self.predicate]} {name(self.target)}"
 
 
@@ -112,7 +124,7 @@ def _fallback(init: Snapshot, lines: Sequence[str]) -> list[Condition]:
             props = init.nodes.get(node, {}).get("properties", [])
             if node == init.character or node not in init.nodes or "BODY_PART" in props:
                 continue
-            relation = "INSIDE" if init.is_room(node) else "CLOSE"
+            relation = "INSIDE" if init.is_room(node) else "REACH"
             return [Condition("relation", init.character, relation, node, relative=False)]
     return []
 
@@ -192,8 +204,13 @@ class GoalChecker:
         search(0, 0)
         return base + max(best[0], 0)
 
-    def score(self, now: Snapshot) -> tuple[float, bool]:
-        """(share of conditions met, all met)."""
+    @property
+    def size(self) -> int:
+        """How many conditions."""
+        return len(self.conditions)
+
+    def score(self, now: Snapshot, executed: Sequence[str] = ()) -> tuple[float, bool]:
+        """(share of conditions met, all met); `executed` (the actions so far) is not used."""
         if not self.conditions:
             return 1.0, True
         met = self.count(now)

@@ -74,9 +74,9 @@ class Snapshot:
         return self.out.get((node_id, relation), set())
 
     def has(self, a: int, relation: str, b: int) -> bool:
-        """Whether the edge holds; "HOLDS" is either hand. "CLOSE" is the simulator's reach
+        """Whether the edge holds; "HOLDS" is either hand. "REACH" is the simulator's reach
         rule: `a` is next to `b`, or next to something that is next to `b` or that `b` is on."""
-        if relation == "CLOSE":
+        if relation == "REACH":
             near = self.related(a, "CLOSE")
             return b in near or any(b in self.related(c, "CLOSE") or c in self.related(b, "ON") for c in near)
         return b in self.related(a, relation)

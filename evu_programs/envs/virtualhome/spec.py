@@ -8,10 +8,12 @@ from typing import Any
 from evu_programs.envs.base import ActionTemplate, EnvSpec, Task
 from evu_programs.envs.virtualhome import dataset
 from evu_programs.envs.virtualhome.actions import action_templates
+from evu_programs.envs.virtualhome.annotated import ANNOTATION_FILE
+from evu_programs.envs.virtualhome.episode import DEFAULT_GOALS, GOAL_SOURCES, check_goals
 from evu_programs.envs.virtualhome.naming import ALIASES
 from evu_programs.errors import EvuError, UnknownNameError
 
-__all__ = ["VirtualHomeSpec", "DEFAULT_MAX_STEPS"]
+__all__ = ["VirtualHomeSpec", "DEFAULT_MAX_STEPS", "GOAL_SOURCES", "DEFAULT_GOALS"]
 
 DEFAULT_MAX_STEPS = 40
 
@@ -19,9 +21,13 @@ DEFAULT_MAX_STEPS = 40
 class VirtualHomeSpec(EnvSpec):
     """VirtualHome household activities on the evolving-graph simulator of `virtualhome-eval`.
 
-    One task per shipped program of scene TrimmedTestScene1 (518); goal = title and
-    description; start = the program's initial graph; success = every goal condition derived
-    from the program's final graph holds (`goals.py`). Splits: see `dataset.py`.
+    One task per shipped program of scene TrimmedTestScene1 (518); goal text = title and
+    description; start = the program's initial graph. Success depends on the env option
+    `goals`: "annotated" (the default) = the benchmark's annotated node, edge and action goals
+    are met (`annotated.py`); "derived" = every condition derived from the program's final graph
+    holds (`goals.py`). The default splits (train, seen, unseen) hold the 338 programs with an
+    annotated goal; the split "unannotated" holds the 180 others and needs `goals="derived"`.
+    `manifest_facts(**options)` says which goal source a run uses. Splits: see `dataset.py`.
     """
 
     name = "virtualhome"
@@ -35,12 +41,26 @@ class VirtualHomeSpec(EnvSpec):
         self.max_steps = max_steps
 
     def make_env(self, **options: Any):
-        """A fresh env (needs the virtualhome extra). It takes no options."""
-        if options:
-            raise EvuError(f"the virtualhome env takes no options; got: {', '.join(sorted(options))}")
+        """A fresh env (needs the virtualhome extra). Option: `goals` ("annotated" or "derived")."""
+        goals = self._goals(options)
         from evu_programs.envs.virtualhome.env import VirtualHomeEnv
 
-        return VirtualHomeEnv()
+        return VirtualHomeEnv(goals=goals)
+
+    def manifest_facts(self, **options: Any) -> dict[str, Any]:
+        """What a run's manifest must say about these env options: the goal source and its file."""
+        goals = self._goals(options)
+        source = (
+            f"virtualhome-eval {ANNOTATION_FILE}" if goals == "annotated" else "the programs' final graphs"
+        )
+        return {"goals": goals, "goal_source": source}
+
+    @staticmethod
+    def _goals(options: dict[str, Any]) -> str:
+        unknown = sorted(set(options) - {"goals"})
+        if unknown:
+            raise EvuError(f"unknown virtualhome env option(s): {', '.join(unknown)}; valid: goals")
+        return check_goals(str(options.get("goals", DEFAULT_GOALS)))
 
     def task(self, locator: str, split: str | None = None) -> Task:
         """The task of program `locator` (a stem such as "file628_2" or "<batch>/<stem>")."""
@@ -55,7 +75,11 @@ class VirtualHomeSpec(EnvSpec):
             task_type=program.title,
             max_steps=self.max_steps,
             goal=program.goal,
-            data={"program": program.locator, "scene": dataset.SCENE},
+            data={
+                "program": program.locator,
+                "scene": dataset.SCENE,
+                "annotated": dataset.annotated(program.locator),
+            },
         )
 
     def tasks(self, split: str, split_file: Path | None = None) -> list[Task]:
