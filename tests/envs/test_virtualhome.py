@@ -30,7 +30,9 @@ pytestmark = [
 
 REPO = Path(__file__).resolve().parents[2]
 DRINK = "file628_2"  # Drink: walk to the cupboard, open it, take a glass, pour water, drink, put it back
+WATCH_TV = "file1057_1"  # Watch TV (annotated): sit on the couch, switch the TV on, turn to it, watch it
 SAMPLE = 24  # gold programs replayed here; benchmarks/virtualhome_gold.py replays all 518
+DEFAULT_SPLITS = ("train", "seen", "unseen")
 
 
 @pytest.fixture()
@@ -40,8 +42,16 @@ def env():
     environment.close()
 
 
+@pytest.fixture()
+def derived_env():
+    """DRINK has no annotated goal (split unannotated): its tests play the derived goals."""
+    environment = SPEC.make_env(goals="derived")
+    yield environment
+    environment.close()
+
+
 def _sample() -> list:
-    every = [t for split in SPEC.splits for t in SPEC.tasks(split)]
+    every = [t for split in DEFAULT_SPLITS for t in SPEC.tasks(split)]
     step = len(every) // SAMPLE
     return sorted(every, key=lambda t: t.id)[::step][:SAMPLE]
 
@@ -131,13 +141,17 @@ def test_splits_are_deterministic_disjoint_and_follow_the_rule():
     assert first == again
     ids = [i for s in SPEC.splits for i in first[s]]
     assert len(ids) == len(set(ids)) == 518
-    titles = {s: {t.task_type for t in SPEC.tasks(s)} for s in SPEC.splits}
+    assert SPEC.splits == ("train", "seen", "unseen", "unannotated")
+    titles = {s: {t.task_type for t in SPEC.tasks(s)} for s in DEFAULT_SPLITS}
     assert not titles["unseen"] & (titles["train"] | titles["seen"])  # unseen titles never trained on
     assert titles["seen"] <= titles["train"]  # seen titles all appear in train
     assert all(dataset.held_out_title(t) for t in titles["unseen"])
     assert not any(dataset.held_out_title(t) for t in titles["train"])
-    for title in titles["train"]:  # every 5th program of a title is held out as seen
-        group = sorted((p for p in dataset.programs() if p.title == title), key=lambda p: p.sort_key)
+    for title in titles["train"]:  # every 5th annotated program of a title is held out as seen
+        group = sorted(
+            (p for p in dataset.programs() if p.title == title and dataset.annotated(p.locator)),
+            key=lambda p: p.sort_key,
+        )
         expected = {f"virtualhome/{p.stem}" for k, p in enumerate(group, start=1) if k % 5 == 0}
         assert {i for i in first["seen"] if SPEC.task(i.split("/")[1]).task_type == title} == expected
     assert all(t.split == s for s in SPEC.splits for t in SPEC.tasks(s))
@@ -183,7 +197,8 @@ def test_parse_reads_two_object_commands():
     assert parse_action("dance wildly") == []
 
 
-def test_name_resolution(env):
+def test_name_resolution(derived_env):
+    env = derived_env
     start = env.reset(SPEC.task(DRINK))
     assert "You are in the home office" in start.observation and "You hold: nothing" in start.observation
     ep = env._episode
@@ -215,7 +230,8 @@ def test_name_resolution(env):
     )
 
 
-def test_invalid_action_changes_nothing_and_the_episode_goes_on(env):
+def test_invalid_action_changes_nothing_and_the_episode_goes_on(derived_env):
+    env = derived_env
     env.reset(SPEC.task(DRINK))
     before = env._episode.now.edges
     for bad in ("grab water glass", "open cupboard", "fly to the moon", "grab unicorn"):
@@ -223,7 +239,8 @@ def test_invalid_action_changes_nothing_and_the_episode_goes_on(env):
         assert result.valid is False and result.observation == "Nothing happens."
         assert result.done is False and result.success is False and result.score == 0.0
     assert env._episode.now.edges == before
-    assert "not close" in env.step("open cupboard").info["reason"]
+    refused = env.step("open cupboard").info
+    assert "not close" in refused["reason"] and refused["error"] == "missing precondition"
     assert env.step("walk to cupboard").valid
     result = env.step("open cupboard")
     assert result.valid and "The cupboard is now open." in result.observation
@@ -231,7 +248,8 @@ def test_invalid_action_changes_nothing_and_the_episode_goes_on(env):
     assert 0 < result.score < 1 and result.reward == result.score
 
 
-def test_valid_actions_are_accepted_by_the_simulator(env):
+def test_valid_actions_are_accepted_by_the_simulator(derived_env):
+    env = derived_env
     task = SPEC.task(DRINK)
     env.reset(task)
     env.step("walk to cupboard")
@@ -244,7 +262,8 @@ def test_valid_actions_are_accepted_by_the_simulator(env):
         assert env.step(action).valid, action
 
 
-def test_snapshot_overlay_matches_the_simulators_own_dict(env):
+def test_snapshot_overlay_matches_the_simulators_own_dict(derived_env):
+    env = derived_env
     task = SPEC.task(DRINK)
     actions = env.expert_actions(task)
     env.reset(task)
@@ -260,7 +279,8 @@ def test_snapshot_overlay_matches_the_simulators_own_dict(env):
 
 
 # -- goals and gold programs ---------------------------------------------------------------------
-def test_goal_conditions_of_the_drink_program(env):
+def test_goal_conditions_of_the_drink_program(derived_env):
+    env = derived_env
     env.reset(SPEC.task(DRINK))
     assert set(env.conditions()) == {
         "cupboard is open",
@@ -281,11 +301,11 @@ def test_gold_programs_succeed_through_textenv(env):
         assert start.goal == task.goal
         result = _play(env, task, actions)
         wins += bool(result and result.success and result.done and result.score == 1.0)
-    assert wins >= 0.95 * len(tasks)
+    assert wins == len(tasks)
 
 
 def test_a_program_stopped_halfway_is_not_a_success(env):
-    for task in _sample()[:12] + [SPEC.task(DRINK)]:
+    for task in _sample()[:12] + [SPEC.task(WATCH_TV)]:
         actions = env.expert_actions(task)
         env.reset(task)
         completed_at = next(t for t, a in enumerate(actions) if env.step(a).success)
@@ -300,13 +320,14 @@ def test_a_program_stopped_halfway_is_not_a_success(env):
             )
 
 
-def test_another_instance_of_the_same_kind_also_counts(env):
-    """A goal on one chair is met by another chair (objects are matched by kind), but not by
-    a chair that was already in that state at the start."""
+def test_another_instance_of_the_same_kind_also_counts(derived_env):
+    """Derived goals: a goal on one chair is met by another chair (objects are matched by kind),
+    but not by a chair that was already in that state at the start."""
+    env = derived_env
     found = None
     for task in SPEC.tasks("train"):
-        sc = scene(task.data["program"])
-        for c in sc.conditions:
+        sc = scene(task.data["program"], "derived")
+        for c in sc.checker.conditions:
             if c.predicate == "ON" and c.subject == sc.init.character and c.present:
                 others = [i for i in sc.namer.instances[sc.namer.class_of[c.target]] if i != c.target]
                 if others:
@@ -331,7 +352,7 @@ def test_another_instance_of_the_same_kind_also_counts(env):
     "name", ["nothinking", "react", "plan-and-act", "nothinking+evu", "react+evu", "plan-and-act+evu"]
 )
 def test_every_base_policy_plays_the_expert_to_success(name):
-    task = SPEC.task(DRINK)
+    task = SPEC.task(WATCH_TV)
     gold = VirtualHomeEnv().expert_actions(task)
     program = evu.build(name, env="virtualhome", mode="fused")
     with dspy.context(lm=ScriptedLM(gold_responder(gold))):

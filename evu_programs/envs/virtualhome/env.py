@@ -113,6 +113,11 @@ class VirtualHomeEnv:
         self._episode = None
 
     # -- helpers ------------------------------------------------------------------------------
+    @property
+    def episode(self) -> Episode:
+        """The current episode: simulator state, snapshot, executed actions, score (read it only)."""
+        return self._require()
+
     def conditions(self) -> list[str]:
         """The current episode's goals in words (for reports and debugging)."""
         ep = self._require()

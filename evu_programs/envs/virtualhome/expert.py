@@ -29,11 +29,12 @@ from evu_programs.envs.virtualhome.sim import load_sim
 __all__ = ["command_for", "play", "expert_commands"]
 
 
-def command_for(ep: Episode, action: str, ids: list[int]) -> str | None:
+def command_for(ep: Episode, action: str, ids: list[int], exact: bool = False) -> str | None:
     """The command saying simulator `action` on graph `ids` in the state of `ep`; "" when the
-    line needs no command (a FIND next to its object), None when our grammar cannot say it."""
+    line needs no command (a FIND next to its object), None when our grammar cannot say it.
+    `exact`: every FIND becomes "find X" (the simulator's own FIND, for replaying plans)."""
     sim = load_sim()
-    if action == "FIND":
+    if action == "FIND" and not exact:
         me = ep.now.character
         if ids[0] in ep.now.related(me, "CLOSE"):
             return ""
@@ -50,8 +51,10 @@ def command_for(ep: Episode, action: str, ids: list[int]) -> str | None:
         action = "PUTBACK" if place[1] == sim.environment.Relation.ON else "PUTIN"
         ids = [ids[0], place[0].id]
     try:
-        _, wording = verb_for_script(action)
+        verb, wording = verb_for_script(action)
     except KeyError:
+        return None
+    if verb.arity != len(ids):
         return None
     label = ep.scene.namer.label
     parts = wording.split("OBJ")
