@@ -168,7 +168,7 @@ def replay(env: VirtualHomeEnv, task, plan, names: dict[str, int] | None) -> dic
     let our name resolution read the names. Stops at the first refusal not "already satisfied"."""
     env.reset(task)
     ep = env.episode
-    out = {"executable": True, "stopped": None, "commands": []}
+    out = {"executable": True, "stopped": None, "commands": [], "scripts": []}
     for action, objects in plan:
         if names is not None and all(o in names for o in objects):
             command = command_for(ep, action, [names[o] for o in objects], exact=True)
@@ -183,6 +183,7 @@ def replay(env: VirtualHomeEnv, task, plan, names: dict[str, int] | None) -> dic
             break
         result = env.step(command)
         out["commands"].append(command)
+        out["scripts"].append(result.info.get("script", ""))
         if not result.valid and result.info.get("error") != "already satisfied":
             error = result.info.get("error") or "no such object"
             out.update(executable=False, stopped={"command": command, "error": error})
@@ -237,7 +238,7 @@ def defects(record: dict, plan, program: str) -> list[str]:
     return found
 
 
-def cause(ev: dict, us: dict, flags: list[str], naming: str, what: str) -> str:
+def cause(ev: dict, us: dict, pinned: dict, flags: list[str], naming: str, what: str) -> str:
     """Why the evaluator and our replay disagree on `what` ("success" or "executable")."""
     if flags:
         return f"defect: {flags[0]}"
@@ -252,9 +253,11 @@ def cause(ev: dict, us: dict, flags: list[str], naming: str, what: str) -> str:
         return "executability: " + (
             f"ours refused ({stop.get('error')})" if stop else "the evaluator stopped"
         )
+    if naming == "ours" and us["scripts"] != pinned["scripts"][: len(us["scripts"])]:
+        return "ours: our name resolution chose another object than the evaluator's list"
     if [a.split("]")[0].strip("[") for a in ev.get("history", [])] != us["executed"]:
         return "the executed actions differ"
-    return "name resolution" if naming == "ours" else "unexplained"
+    return "unexplained"
 
 
 def table(rows: list[tuple[bool, bool]], label: str) -> list[str]:
@@ -267,21 +270,29 @@ def table(rows: list[tuple[bool, bool]], label: str) -> list[str]:
     ]
 
 
-def compare(model: str, limit: int | None) -> tuple[list[dict], dict]:
-    """Evaluate `model` both ways; one record per scored program, and the evaluator's summary."""
+def compare(model: str, limit: int | None, cache: Path | None) -> tuple[list[dict], dict, list[str]]:
+    """Evaluate `model` both ways: one record per program both can score, the evaluator's
+    summary, and the programs it scored that have an empty annotation (not ours to score)."""
     started = time.perf_counter()
-    evaluator = run_evaluator(model)
+    cached = json.loads(cache.read_text()) if cache and cache.is_file() else {}
+    evaluator = cached.get(model) or run_evaluator(model)
+    if cache:
+        cache.write_text(json.dumps({**cached, model: evaluator}))
+    evaluator = dict(evaluator)
     summary = evaluator.pop("__summary__")
     took = time.perf_counter() - started
     shipped = json.loads(
         (package_dir() / "llm_response/action_sequence" / f"{model}_outputs.json").read_text()
     )
     env = VirtualHomeEnv()
-    rows = []
+    rows, empty = [], []
     for output in shipped[:limit] if limit else shipped:
         program = output["identifier"]
         ev = evaluator[program]
         if ev["status"] == "dropped":
+            continue
+        if not annotated_goals(f"file{program}").size:
+            empty.append(program)
             continue
         plan = parse_plan(output["llm_output"])
         row = {"model": model, "program": program, "evaluator": ev, "defects": defects(ev, plan, program)}
@@ -299,25 +310,29 @@ def compare(model: str, limit: int | None) -> tuple[list[dict], dict]:
                 us = replay(env, task, plan, ev.get("names") if naming == "pinned" else None)
             for what in ("success", "executable"):
                 if ev[what] != us[what]:
-                    us[f"{what}_cause"] = cause(ev, us, row["defects"], naming, what)
+                    us[f"{what}_cause"] = cause(ev, us, row.get("pinned", us), row["defects"], naming, what)
             row[naming] = us
         rows.append(row)
     print(f"  ({model}: evaluator {took:.0f} s, our replays {time.perf_counter() - started - took:.0f} s)")
-    return rows, summary
+    return rows, summary, empty
 
 
-def report(model: str, rows: list[dict], summary: dict) -> list[dict]:
+def report(model: str, rows: list[dict], summary: dict, empty: list[str]) -> list[dict]:
     """Print one model's tables and causes; return its summary lines for the final table."""
     n = len(rows)
     ev_success = sum(r["evaluator"]["success"] for r in rows)
-    print(f"\n== {model}: {n} programs scored by the evaluator")
+    print(f"\n== {model}: {n} programs scored by the evaluator and by us")
+    print(
+        f"  left out: {len(empty)} programs it scored whose annotation is empty (any executable plan "
+        f"succeeds there; not in our default splits): {', '.join(empty)}"
+    )
     print(
         f"  evaluator: success {ev_success} ({100 * ev_success / n:.1f}%; its summary says "
         f"{summary['goal_evaluation']['task_success_rate']:.1f}%), executable "
         f"{sum(r['evaluator']['executable'] for r in rows)}"
     )
     clean = [r for r in rows if not r["defects"]]
-    print(f"  defects: " + ", ".join(f"{d} {sum(d in r['defects'] for r in rows)}" for d in DEFECTS))
+    print("  defects: " + ", ".join(f"{d} {sum(d in r['defects'] for r in rows)}" for d in DEFECTS))
     out = []
     for naming in NAMINGS:
         print(f"  -- naming: {naming}")
@@ -337,9 +352,7 @@ def report(model: str, rows: list[dict], summary: dict) -> list[dict]:
                 if f"{what}_cause" in r[naming]
             )
             if causes:
-                print(
-                    f"    {what} disagreements by cause (E = evaluator says yes, we say no; O = the other way):"
-                )
+                print(f"    {what} disagreements by cause (E: evaluator yes, ours no; O: the other way):")
                 for text in sorted(
                     {c for c, _ in causes}, key=lambda c: -causes[(c, True)] - causes[(c, False)]
                 ):
@@ -375,12 +388,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", default=",".join(MODELS), help="comma-separated shipped model names")
     parser.add_argument("--limit", type=int, default=None, help="only the first N outputs of each model")
     parser.add_argument("--json", type=Path, default=None, help="write every per-program record here")
+    parser.add_argument(
+        "--evaluator-cache",
+        type=Path,
+        default=None,
+        help="keep the evaluator's verdicts in this file and reuse them",
+    )
     args = parser.parse_args(argv)
     print(f"PYTHONHASHSEED={os.environ.get('PYTHONHASHSEED')}; models: {args.models}")
     lines, records = [], []
     for model in [m.strip() for m in args.models.split(",") if m.strip()]:
-        rows, summary = compare(model, args.limit)
-        lines += report(model, rows, summary)
+        rows, summary, empty = compare(model, args.limit, args.evaluator_cache)
+        lines += report(model, rows, summary, empty)
         records += rows
     print(
         "\n| model | naming | programs | executability agrees | success agrees | no-defect programs "
@@ -392,7 +411,8 @@ def main(argv: list[str] | None = None) -> int:
             f"| {s['model']} | {s['naming']} | {s['programs']} | {s['executable_agree']} | "
             f"{s['success_agree']} ({100 * s['success_agree'] / s['programs']:.1f}%) | {s['clean']} | "
             f"{s['clean_agree']} ({100 * s['clean_agree'] / max(s['clean'], 1):.1f}%) | "
-            f"{100 * s['evaluator_success'] / s['programs']:.1f}% | {100 * s['our_success'] / s['programs']:.1f}% |"
+            f"{100 * s['evaluator_success'] / s['programs']:.1f}% | "
+            f"{100 * s['our_success'] / s['programs']:.1f}% |"
         )
     if args.json:
         args.json.write_text(json.dumps(records, indent=1, default=str))

@@ -1,13 +1,15 @@
 """Replay every shipped VirtualHome gold program through our env (in our grammar) and report.
 
-    python benchmarks/virtualhome_gold.py [--limit N] [--json out.json]
+    python benchmarks/virtualhome_gold.py [--goals annotated|derived] [--limit N] [--json out.json]
 
-For each of the 518 programs: the gold program is written in our grammar by
+With `--goals annotated` (the default) the 338 programs of the default splits, scored by the
+benchmark's annotated goals; with `--goals derived` all 518 programs, scored by the conditions
+derived from their final graphs. For each program: the gold program is written in our grammar by
 `VirtualHomeEnv.expert_actions`, played command by command through `TextEnv.step`, and the
-episode counts as a success when the env reports `success` (every goal condition met). Printed:
+episode counts as a success when the env reports `success` (every goal met). Printed:
 the share that succeed (also within the default 40-step limit), each failure with its cause (the
-first command the simulator refused and why, or the goal conditions left unmet), how many
-programs only have the fallback goal, and the mean time of one `step` call. A second check
+first command the simulator refused and why, or the goals left unmet), how many programs only
+have the fallback goal (derived goals), and the mean time of one `step` call. A second check
 stops each successful replay one command before the one that completed it and confirms the
 episode is then not a success.
 """
@@ -23,14 +25,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from evu_programs.envs.virtualhome import SPEC  # noqa: E402
+from evu_programs.envs.virtualhome import GOAL_SOURCES, SPEC  # noqa: E402
 from evu_programs.envs.virtualhome.env import scene  # noqa: E402
 
 
 def replay(env, task) -> dict:
     """Play the expert's commands; stop at the first success."""
     start = time.perf_counter()
-    scene.__wrapped__(task.data["program"])  # an uncached load of the program's graphs and goal
+    scene.__wrapped__(task.data["program"], env.goals)  # an uncached load of the graphs and goal
     load_time = time.perf_counter() - start
     actions = env.expert_actions(task)
     start = time.perf_counter()
@@ -82,14 +84,16 @@ def cause(record: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--goals", choices=GOAL_SOURCES, default="annotated", help="the goal source")
     parser.add_argument("--limit", type=int, default=None, help="replay only the first N tasks")
     parser.add_argument("--json", type=Path, default=None, help="write every record to this file")
     args = parser.parse_args(argv)
 
-    tasks = [t for split in SPEC.splits for t in SPEC.tasks(split)]
+    splits = ("train", "seen", "unseen") if args.goals == "annotated" else SPEC.splits
+    tasks = [t for split in splits for t in SPEC.tasks(split)]
     tasks.sort(key=lambda t: t.id)
     tasks = tasks[: args.limit] if args.limit else tasks
-    env = SPEC.make_env()
+    env = SPEC.make_env(goals=args.goals)
     started = time.perf_counter()
     records = [replay(env, task) for task in tasks]
     wall = time.perf_counter() - started
@@ -101,11 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     slowest = max(((s, r["task"], r["actions"][t]) for r in records for t, s in enumerate(r["step_times"])))
     resets = [r["reset_time"] for r in records]
     loads = [r["load_time"] for r in records]
-    fallback = sum(1 for t in tasks if scene(t.data["program"]).conditions[0].relative is False)
-    conditions = [len(scene(t.data["program"]).conditions) for t in tasks]
+    scenes = [scene(t.data["program"], args.goals) for t in tasks]
+    fallback = sum(1 for s in scenes if args.goals == "derived" and s.checker.conditions[0].relative is False)
+    conditions = [s.checker.size for s in scenes]
     refusals = sum(len(r["refused"]) for r in wins)
 
-    print(f"gold programs replayed through VirtualHomeEnv: {len(records)}")
+    print(f"gold programs replayed through VirtualHomeEnv: {len(records)} ({args.goals} goals)")
     print(f"success: {len(wins)}/{len(records)} = {len(wins) / len(records):.1%}")
     print(
         f"success within {SPEC.max_steps} steps: {len(in_limit)}/{len(records)} = "
@@ -114,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"stopped one command before completion -> not a success: {sum(early_ok)}/{len(early_ok)}")
     print(f"refused commands inside successful replays: {refusals}")
     print(
-        f"goal conditions per task: mean {statistics.mean(conditions):.2f}, max {max(conditions)}; "
+        f"goals per task: mean {statistics.mean(conditions):.2f}, max {max(conditions)}; "
         f"tasks with only the fallback goal: {fallback}"
     )
     print(f"goal already met at reset: {sum(r['met_at_reset'] for r in records)}")
