@@ -246,6 +246,8 @@ def cause(ev: dict, us: dict, pinned: dict, flags: list[str], naming: str, what:
         return "evaluator: a name outside its object list (hallucination)"
     if ev["status"] in ("parsing error", "parameter error"):
         return f"evaluator: {ev['status']}"
+    if naming == "ours" and us["scripts"] != pinned["scripts"][: len(us["scripts"])]:
+        return "ours: our name resolution chose another object than the evaluator's list"
     if what == "success" and us["hand_only"] and not ev["success"]:
         return "ours: the held object is in the other hand than annotated (either hand counts)"
     if ev["executable"] != us["executable"]:
@@ -253,8 +255,6 @@ def cause(ev: dict, us: dict, pinned: dict, flags: list[str], naming: str, what:
         return "executability: " + (
             f"ours refused ({stop.get('error')})" if stop else "the evaluator stopped"
         )
-    if naming == "ours" and us["scripts"] != pinned["scripts"][: len(us["scripts"])]:
-        return "ours: our name resolution chose another object than the evaluator's list"
     if [a.split("]")[0].strip("[") for a in ev.get("history", [])] != us["executed"]:
         return "the executed actions differ"
     return "unexplained"

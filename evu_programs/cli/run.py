@@ -32,10 +32,19 @@ def run_command(
     resume: Annotated[bool, typer.Option(help="keep finished episodes, redo errored ones")] = False,
     cache_dir: Annotated[Path | None, typer.Option(envvar="EVU_CACHE_DIR", help="DSPy disk cache")] = None,
     out: Annotated[Path, typer.Option(help="run directory")] = Path("runs/latest"),
+    env_option: Annotated[
+        list[str] | None, typer.Option(help="KEY=VALUE passed to the env, repeatable (e.g. goals=derived)")
+    ] = None,
 ) -> None:
     """Run a variant on a split and write OUT/manifest.json and OUT/episodes.jsonl."""
+    from evu_programs.errors import EvuError
     from evu_programs.runs.metrics import format_summary, summarize
     from evu_programs.runs.runner import run
+
+    bad = [o for o in env_option or [] if "=" not in o]
+    if bad:
+        raise EvuError(f"--env-option takes KEY=VALUE; got {bad[0]!r}")
+    env_options = dict(o.split("=", 1) for o in env_option or [])
 
     console = Console(stderr=True)
     progress = Progress(
@@ -78,6 +87,7 @@ def run_command(
             adapter=adapter,
             constrain=constrain,
             engine=engine,
+            env_options=env_options or None,
             on_episode=finished,
             on_start=started,
         )
