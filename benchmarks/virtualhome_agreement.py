@@ -36,12 +36,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import os
 import sys
-import tempfile
 import time
-import types
 from collections import Counter
 from functools import cache
 from pathlib import Path
@@ -50,6 +47,8 @@ if os.environ.get("PYTHONHASHSEED") != "0":  # the evaluator's `set` order must 
     os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, "PYTHONHASHSEED": "0"})
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from virtualhome_reference import run_evaluator  # noqa: E402  (benchmarks/, beside this file)
 
 from evu_programs.envs.virtualhome import SPEC  # noqa: E402
 from evu_programs.envs.virtualhome.actions import verb_for_script  # noqa: E402
@@ -62,80 +61,6 @@ MODELS = ("gpt-4o-2024-05-13", "llama-3-8b-chat", "gpt-3.5-turbo-0125")
 UNLISTED = {"PLUGIN", "PLUGOUT", "RELEASE"}
 DEFECTS = ("collapsed", "unlisted-action", "gold-identical", "action-order")
 NAMINGS = ("pinned", "ours")
-
-
-# -- 1. the reference evaluator, watched ------------------------------------------------------
-def run_evaluator(model: str) -> dict[str, dict]:
-    """Per program id ("27_2"): the evaluator's verdicts on `model`'s shipped outputs."""
-    logging.disable(logging.CRITICAL)
-    from virtualhome_eval.evaluation.action_sequence.scripts import evaluate_results as er
-
-    records: dict[str, dict] = {}
-    current: dict = {}
-    construct, evaluate, names = (
-        er.construct_planner,
-        er.scene_evaluate_wID,
-        er.MotionPlanner.get_symbolic_goal_nl,
-    )
-
-    def watch_construct(*args, **kwargs):
-        current.update(id=kwargs["script_id"], calls=0)
-        return construct(*args, **kwargs)
-
-    def watch_names(self, *args, **kwargs):
-        found = names(self, *args, **kwargs)
-        records.setdefault(current["id"], {})["names"] = dict(found[5])
-        return found
-
-    def watch_evaluate(*args, **kwargs):
-        result = evaluate(*args, **kwargs)
-        current["calls"] += 1
-        record = records.setdefault(current["id"], {})
-        if current["calls"] == 1:
-            record["gold_ok"] = bool(result[3])
-        else:
-            record.update(
-                success=bool(result[3]),
-                history=list(kwargs.get("action_seq", [])),
-                action_goals=list(kwargs.get("action_goals", [])),
-            )
-        return result
-
-    er.construct_planner, er.scene_evaluate_wID = watch_construct, watch_evaluate
-    er.MotionPlanner.get_symbolic_goal_nl = watch_names
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            folder = Path(tmp) / "action_sequence"
-            folder.mkdir()
-            shipped = package_dir() / "llm_response" / "action_sequence" / f"{model}_outputs.json"
-            (folder / shipped.name).symlink_to(shipped)
-            args = types.SimpleNamespace(
-                dataset="virtualhome",
-                llm_response_path=tmp,
-                resource_dir=str(package_dir() / "resources"),
-                dataset_dir=str(package_dir() / "dataset"),
-                output_dir=str(Path(tmp) / "out"),
-            )
-            summary, info = er.evaluate_results(args)[model]
-    finally:
-        er.construct_planner, er.scene_evaluate_wID = construct, evaluate
-        er.MotionPlanner.get_symbolic_goal_nl = names
-    for program, record in records.items():
-        verdict = info.get(program)
-        if not record.get("gold_ok"):
-            record["status"] = "dropped"
-        elif verdict is None:  # identical to the gold script: counted executable, never scored
-            record.update(status="gold-identical", executable=True, success=False)
-        else:
-            status = (
-                verdict["error_type"]
-                if verdict["error_type"] in ("parsing error", "hallucination error", "parameter error")
-                else "ran"
-            )
-            record.update(status=status, executable=bool(verdict["executable"]))
-            record.setdefault("success", False)
-    records["__summary__"] = summary
-    return records
 
 
 # -- 2. the same plans through our env ----------------------------------------------------------

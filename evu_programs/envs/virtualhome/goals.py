@@ -204,13 +204,8 @@ class GoalChecker:
         search(0, 0)
         return base + max(best[0], 0)
 
-    @property
-    def size(self) -> int:
-        """How many conditions."""
-        return len(self.conditions)
-
-    def score(self, now: Snapshot, executed: Sequence[str] = ()) -> tuple[float, bool]:
-        """(share of conditions met, all met); `executed` (the actions so far) is not used."""
+    def score(self, now: Snapshot) -> tuple[float, bool]:
+        """(share of conditions met, all met)."""
         if not self.conditions:
             return 1.0, True
         met = self.count(now)
