@@ -43,9 +43,6 @@ from collections import Counter
 from functools import cache
 from pathlib import Path
 
-if os.environ.get("PYTHONHASHSEED") != "0":  # the evaluator's `set` order must be reproducible
-    os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, "PYTHONHASHSEED": "0"})
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from virtualhome_reference import run_evaluator  # noqa: E402  (benchmarks/, beside this file)
@@ -309,6 +306,8 @@ def report(model: str, rows: list[dict], summary: dict, empty: list[str]) -> lis
 
 
 def main(argv: list[str] | None = None) -> int:
+    if os.environ.get("PYTHONHASHSEED") != "0":  # the evaluator's `set` order must be reproducible
+        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, "PYTHONHASHSEED": "0"})
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default=",".join(MODELS), help="comma-separated shipped model names")
     parser.add_argument("--limit", type=int, default=None, help="only the first N outputs of each model")
