@@ -144,3 +144,8 @@ class EnvSpec(ABC):
         The default asks the env for a `world_state()` method and returns None when it has none."""
         read = getattr(env, "world_state", None)
         return read() if callable(read) else None
+
+    def manifest_facts(self, **options: Any) -> dict[str, Any]:
+        """What a run's manifest records about this env under `options` (the env options), e.g.
+        VirtualHome's goal source; defaults filled in, so a run without options says them too."""
+        return {}

@@ -90,6 +90,9 @@ class RunManifest(RunConfig):
     git_revision: str | None = None
     n_tasks: int = 0
     cluster: dict[str, Any] = Field(default_factory=dict, description="Ray backend: nodes and CPUs")
+    env_facts: dict[str, Any] = Field(
+        default_factory=dict, description="The env's own account of its options (`EnvSpec.manifest_facts`)"
+    )
 
     @model_validator(mode="before")
     @classmethod

@@ -245,6 +245,7 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
     cfg: RunConfig = validated(RunConfig, **values).resolved()
     cfg.check()
     spec.check()  # e.g. Java for ScienceWorld: one line now, not an error per episode
+    env_facts = spec.manifest_facts(**cfg.env_options)  # also refuses bad env options, before any start
     if cfg.backend == "ray":
         from evu_programs.runs import ray_backend
 
@@ -314,6 +315,7 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
         served_model=served,
         lm_kwargs=lm_kwargs,
         generated_data=any(t.generated for t in chosen_tasks),
+        env_facts=env_facts,
         versions=_versions(spec),
         git_revision=_git_revision(),
         n_tasks=len(chosen_tasks),
