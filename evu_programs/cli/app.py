@@ -29,6 +29,7 @@ for module, attr, name, kind in [
     ("evu_programs.cli.report", "report", "report", "command"),
     ("evu_programs.cli.bench", "bench", "bench", "command"),
     ("evu_programs.cli.alfworld", "app", "alfworld", "group"),
+    ("evu_programs.cli.train", "train_sft_command", "train-sft", "command"),
 ]:
     try:
         target = getattr(importlib.import_module(module), attr)

@@ -1,7 +1,8 @@
 """Model strings -> `dspy.LM` objects, and the DSPy disk cache location.
 
-`local` (or `local:<name>`) is the embedded llama.cpp model; anything else is a LiteLLM model
-string (`openai/...`, `anthropic/...`, `ollama_chat/...`, `hosted_vllm/...`)."""
+`local` (or `local:<name>`) is the embedded llama.cpp model; `hf:DIR` a transformers checkpoint
+generating in-process (`evu_programs.lm.hf`); anything else is a LiteLLM model string
+(`openai/...`, `anthropic/...`, `ollama_chat/...`, `hosted_vllm/...`)."""
 
 from __future__ import annotations
 
@@ -59,6 +60,10 @@ def make_lm(
         name = model.partition(":")[2] or None
         extra = {"max_tokens": max_tokens} if max_tokens else {}
         return local_lm(name, temperature=temperature, **extra, **kwargs)
+    if model.startswith("hf:"):
+        from evu_programs.lm.hf import hf_lm
+
+        return hf_lm(model[3:], temperature=temperature, **({"max_tokens": max_tokens} if max_tokens else {}))
     import litellm
 
     try:

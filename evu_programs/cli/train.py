@@ -1,0 +1,64 @@
+"""`evu train-sft`: fine-tune a small model on exported traces, offline on the CPU."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from evu_programs.cli.errors import user_errors
+
+__all__ = ["train_sft_command"]
+
+
+@user_errors
+def train_sft_command(
+    data: Annotated[Path, typer.Argument(help="JSONL from `evu export --format messages|prompt-completion`")],
+    out: Annotated[Path, typer.Option(help="new folder for the checkpoint, tokenizer and loss log")],
+    base_model: Annotated[str, typer.Option(help="smollm2-135m, a checkpoint folder or a .gguf")] = (
+        "smollm2-135m"
+    ),
+    steps: Annotated[int, typer.Option(help="optimisation steps")] = 30,
+    lr: Annotated[float, typer.Option(help="learning rate")] = 1e-4,
+    batch: Annotated[int, typer.Option(help="samples per step")] = 2,
+    max_length: Annotated[int, typer.Option(help="longer samples are dropped, not cut")] = 2048,
+    seed: Annotated[int, typer.Option(help="shuffling and initialisation seed")] = 0,
+) -> None:
+    """Train on DATA (assistant tokens only) and write a checkpoint that `--model hf:OUT` runs."""
+    from evu_programs.train.sft import train_sft
+
+    console = Console(stderr=True)
+    progress = Progress(
+        TextColumn("training"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]}"),
+        TimeElapsedColumn(),
+        console=console,
+    )
+    bar = progress.add_task("train", total=steps, loss="-")
+
+    def stepped(point) -> None:
+        progress.update(bar, completed=point.step, loss=f"{point.loss:.4f}")
+
+    with progress:
+        result = train_sft(
+            data,
+            out=out,
+            base_model=base_model,
+            steps=steps,
+            learning_rate=lr,
+            batch_size=batch,
+            max_length=max_length,
+            seed=seed,
+            on_step=stepped,
+        )
+    first, last = (result.losses[0], result.losses[-1]) if result.losses else (float("nan"),) * 2
+    print(
+        f"trained {result.config.samples} samples ({result.config.dropped_too_long} dropped as too long), "
+        f"{len(result.losses)} steps in {result.seconds:.0f} s, loss {first:.4f} -> {last:.4f}"
+    )
+    print(f"checkpoint: {result.out}  (run it with: evu run --model {result.model} --constrain none)")

@@ -1,0 +1,136 @@
+"""A transformers checkpoint as a DSPy LM, generating in-process (`--model hf:DIR`).
+
+`hf_lm(DIR)` returns a `dspy.LM` whose engine renders the request with the checkpoint's own
+chat template, decodes greedily with `model.generate` on the CPU, and reports the token counts.
+Everything above the engine is DSPy's: the disk cache, callbacks, usage tracking and history.
+
+The LM's model string is `hf/<folder name>@<fingerprint>`, the fingerprint being a hash of the
+checkpoint's config and weight files, so a retrained checkpoint in the same folder never replays
+cache entries of the old one. The checkpoint is loaded once per process and shared by every LM
+built on it; one lock serialises generation (torch already uses every core for one request).
+
+A transformers engine takes no GBNF grammar, so runs on it use `--constrain none` (the run
+refuses a grammar with one line before any episode starts)."""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+from pathlib import Path
+from typing import Any
+
+from evu_programs.errors import MissingDataError, MissingDependencyError
+
+__all__ = ["hf_lm", "checkpoint_fingerprint", "HF_PREFIX", "DEFAULT_MAX_TOKENS"]
+
+HF_PREFIX = "hf:"
+DEFAULT_MAX_TOKENS = 256
+_WEIGHTS = ("*.safetensors", "*.bin")
+_loaded: dict[Path, tuple[Any, Any, threading.Lock]] = {}
+_load_lock = threading.Lock()
+
+
+def checkpoint_fingerprint(path: str | Path) -> str:
+    """The first 12 hex digits of a sha256 over the checkpoint's config and weight files."""
+    root = Path(path)
+    digest = hashlib.sha256()
+    files = [root / "config.json", *sorted(f for pattern in _WEIGHTS for f in root.glob(pattern))]
+    for file in files:
+        digest.update(file.name.encode())
+        with file.open("rb") as handle:
+            digest.update(hashlib.file_digest(handle, "sha256").digest())
+    return digest.hexdigest()[:12]
+
+
+def _check_checkpoint(path: Path) -> None:
+    if not (path / "config.json").is_file():
+        raise MissingDataError(f"{path} is not a transformers checkpoint (no config.json)")
+    if not any(any(path.glob(pattern)) for pattern in _WEIGHTS):
+        raise MissingDataError(f"{path} holds no weights (*.safetensors or *.bin)")
+
+
+def _load(path: Path) -> tuple[Any, Any, threading.Lock]:
+    with _load_lock:
+        if path not in _loaded:
+            try:
+                import torch
+                from transformers import AutoModelForCausalLM, AutoTokenizer
+            except ImportError as exc:
+                raise MissingDependencyError(
+                    f'--model hf:DIR needs torch and transformers: pip install -e ".[train]" ({exc})'
+                ) from exc
+            tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
+            model = AutoModelForCausalLM.from_pretrained(path, local_files_only=True, dtype=torch.float32)
+            model.eval()
+            _loaded[path] = (model, tokenizer, threading.Lock())
+        return _loaded[path]
+
+
+class TransformersEngine:
+    """A DSPy engine (`complete(Request) -> Response`) over a local transformers checkpoint."""
+
+    def __init__(self, path: str | Path, name: str):
+        self.path = Path(path).resolve()
+        self.name = name
+
+    def complete(self, request: Any) -> Any:
+        """Greedy generation for one canonical DSPy request."""
+        import torch
+        from dspy.clients.engines.base import validate_request
+        from dspy.lm15 import Message, Response, TextPart, Usage
+
+        validate_request(request)
+        model, tokenizer, lock = _load(self.path)
+        messages = []
+        if request.system is not None:
+            system = (
+                request.system if isinstance(request.system, str) else "".join(p.text for p in request.system)
+            )
+            messages.append({"role": "system", "content": system})
+        messages.extend({"role": m.role, "content": m.text or ""} for m in request.messages)
+        limit = request.config.max_tokens or DEFAULT_MAX_TOKENS
+        ids = tokenizer.apply_chat_template(
+            messages, add_generation_prompt=True, return_tensors="pt", return_dict=True
+        )
+        stops = list(request.config.stop or ())
+        with lock, torch.inference_mode():
+            output = model.generate(
+                **ids,
+                max_new_tokens=limit,
+                do_sample=False,
+                stop_strings=stops or None,
+                tokenizer=tokenizer if stops else None,
+                pad_token_id=tokenizer.pad_token_id or tokenizer.eos_token_id,
+            )
+        new = output[0, ids["input_ids"].shape[1] :]
+        text = tokenizer.decode(new, skip_special_tokens=True)
+        eos = model.generation_config.eos_token_id
+        eos = set(eos if isinstance(eos, list) else [eos])
+        finished = len(new) < limit or (len(new) > 0 and int(new[-1]) in eos)
+        usage = Usage(input_tokens=int(ids["input_ids"].shape[1]), output_tokens=len(new))
+        return Response(
+            id=None,
+            model=self.name,
+            message=Message.assistant([TextPart(text)]),
+            finish_reason="stop" if finished else "length",
+            usage=usage,
+        )
+
+    def close(self) -> None:
+        """Nothing to release per LM: the loaded checkpoint is shared by the process."""
+
+
+def hf_lm(path: str | Path, **lm_kwargs: Any) -> Any:
+    """A `dspy.LM` generating with the transformers checkpoint in `path` (greedy, cached).
+
+    Defaults: temperature 0, `max_tokens` 256, DSPy cache on; `lm_kwargs` override them.
+    Raises `MissingDataError` when `path` is not a checkpoint and `MissingDependencyError`
+    (on the first call) when torch or transformers is not installed."""
+    import dspy
+
+    root = Path(path).expanduser().resolve()
+    _check_checkpoint(root)
+    name = f"hf/{root.name}@{checkpoint_fingerprint(root)}"
+    kwargs: dict[str, Any] = {"temperature": 0.0, "max_tokens": DEFAULT_MAX_TOKENS, "cache": True}
+    kwargs.update(lm_kwargs)
+    return dspy.LM(name, engine=TransformersEngine(root, name), **kwargs)

@@ -1,0 +1,22 @@
+"""The local training loop: SFT on exported traces with TRL, offline on the CPU.
+
+    result = train_sft("export.jsonl", out="ckpt/sft", base_model="smollm2-135m", steps=30)
+    evu.run("react+evu", env="scienceworld", model=result.model, constrain="none", out="runs/sft")
+
+`train_sft` and `read_sft_data` import no heavy package until called."""
+
+from evu_programs.train.base import BASE_MODELS, prepare_base_model
+from evu_programs.train.data import FORMATS, SFTData, read_sft_data
+from evu_programs.train.sft import TrainConfig, TrainResult, build_trainer, train_sft
+
+__all__ = [
+    "BASE_MODELS",
+    "FORMATS",
+    "SFTData",
+    "TrainConfig",
+    "TrainResult",
+    "build_trainer",
+    "prepare_base_model",
+    "read_sft_data",
+    "train_sft",
+]

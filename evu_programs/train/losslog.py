@@ -1,0 +1,61 @@
+"""The loss log: a `transformers.TrainerCallback` writing one JSON line per optimisation step."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+from transformers import TrainerCallback
+
+__all__ = ["LossPoint", "LossLog", "read_loss_log"]
+
+
+class LossPoint(BaseModel):
+    """The training loss after one optimisation step (averaged over that step's batch)."""
+
+    step: int
+    loss: float
+    learning_rate: float | None = None
+    grad_norm: float | None = None
+    seconds: float = 0.0  # since training started
+
+
+class LossLog(TrainerCallback):
+    """Appends a `LossPoint` to `path` (JSONL) at every logged step and passes it to `on_step`."""
+
+    def __init__(self, path: Path, on_step: Callable[[LossPoint], None] | None = None):
+        self.path, self.on_step = path, on_step
+        self.points: list[LossPoint] = []
+        self._started = time.perf_counter()
+
+    def on_train_begin(self, args: Any, state: Any, control: Any, **kwargs: Any) -> None:
+        self._started = time.perf_counter()
+        self.path.write_text("")
+
+    def on_log(
+        self, args: Any, state: Any, control: Any, logs: dict[str, Any] | None = None, **kw: Any
+    ) -> None:
+        if not logs or "loss" not in logs:
+            return
+        point = LossPoint(
+            step=state.global_step,
+            loss=float(logs["loss"]),
+            learning_rate=logs.get("learning_rate"),
+            grad_norm=logs.get("grad_norm"),
+            seconds=round(time.perf_counter() - self._started, 3),
+        )
+        self.points.append(point)
+        with self.path.open("a", encoding="utf-8") as handle:
+            handle.write(point.model_dump_json() + "\n")
+        if self.on_step:
+            self.on_step(point)
+
+
+def read_loss_log(path: str | Path) -> list[LossPoint]:
+    """The points of a loss log written by `LossLog`."""
+    lines = Path(path).read_text(encoding="utf-8").splitlines()
+    return [LossPoint(**json.loads(line)) for line in lines if line.strip()]

@@ -1,0 +1,107 @@
+"""The training loop on a real export: a tiny random LM trains 3 steps, then plays a real step.
+
+Data: every LM call of a real ScienceWorld gold episode (scripted LM), written as TRL
+conversational JSONL, the two formats `evu export` writes. Base model: a tiny randomly
+initialised Llama with a tokenizer trained offline (tiny_lm.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from conftest import calls_of, write_sft
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("fmt", ["messages", "prompt-completion"])
+def test_prompt_tokens_are_masked(fmt, gold_run, tiny_base, tmp_path):
+    from transformers import AutoTokenizer
+
+    from evu_programs.train import build_trainer, read_sft_data
+
+    data = read_sft_data(write_sft(gold_run, tmp_path / f"{fmt}.jsonl", fmt))
+    assert data.format == fmt and len(data.samples) == len(calls_of(gold_run)) > 3
+    trainer, dropped = build_trainer(
+        data, tiny_base, tmp_path / "w", steps=1, learning_rate=1e-3, batch_size=2, max_length=8192
+    )
+    assert dropped == 0
+    tokenizer = AutoTokenizer.from_pretrained(tiny_base)
+    completions = {call.completion for call in calls_of(gold_run)}
+    batch = next(iter(trainer.get_train_dataloader()))
+    for ids, labels, mask in zip(batch["input_ids"], batch["labels"], batch["attention_mask"], strict=True):
+        kept = labels != -100
+        assert 0 < int(kept.sum()) < int(mask.sum()) / 4  # the target is a small part of the sample
+        assert not bool((kept & (mask == 0)).any())  # padding never counts
+        first = int(kept.nonzero()[0])
+        assert bool(kept[first:][mask[first:] == 1].all())  # one contiguous span: the completion
+        prompt = tokenizer.decode(ids[:first])
+        assert prompt.rstrip().endswith("<|im_start|>assistant")  # everything before it is masked
+        target = tokenizer.decode(ids[kept])
+        assert target.removesuffix("\n").removesuffix("<|im_end|>") in completions
+
+
+def test_three_steps_then_one_real_step(gold_run, tiny_base, tmp_path, sw_spec, gold_task):
+    import evu_programs as evu
+    from evu_programs.lm.configure import make_lm
+    from evu_programs.train import train_sft
+
+    data = write_sft(gold_run, tmp_path / "sft.jsonl", "messages")
+    seen = []
+    result = train_sft(
+        data,
+        out=tmp_path / "ckpt",
+        base_model=tiny_base,
+        steps=3,
+        learning_rate=3e-3,
+        batch_size=2,
+        max_length=8192,
+        on_step=seen.append,
+    )
+    assert [p.step for p in seen] == [1, 2, 3] and len(result.losses) == 3
+    assert all(math.isfinite(x) for x in result.losses)
+    assert result.losses[-1] < result.losses[0]
+    out = result.out
+    logged = [json.loads(line)["loss"] for line in (out / "loss.jsonl").read_text().splitlines()]
+    assert logged == result.losses
+    config = json.loads((out / "train_config.json").read_text())
+    assert (
+        config["steps"] == 3
+        and config["format"] == "messages"
+        and config["samples"] == len(calls_of(gold_run))
+    )
+    assert (out / "loss.png").stat().st_size > 0
+
+    from transformers import AutoModelForCausalLM
+
+    trained = AutoModelForCausalLM.from_pretrained(out)
+    assert trained.num_parameters() == AutoModelForCausalLM.from_pretrained(tiny_base).num_parameters()
+
+    task, _ = gold_task
+    lm = make_lm(f"hf:{out}")
+    assert lm.model.startswith("hf/ckpt@")
+    first = evu.run(
+        "react+evu",
+        env=sw_spec,
+        tasks=[task],
+        out=tmp_path / "run",
+        model=lm,
+        max_steps=1,
+        cache_dir=tmp_path / "cache",
+    ).records[0]
+    assert first.error is None and first.steps == 1
+    call = first.trajectory[0].calls[0]
+    sent = calls_of(gold_run)[0].messages  # the program sends the prompt it was trained on
+    assert [m["role"] for m in call.messages] == [m["role"] for m in sent]
+    assert call.messages[0] == sent[0]  # the system prompt, byte for byte
+    assert call.messages[1]["content"].split("\n")[0] == sent[1]["content"].split("\n")[0]  # the goal
+    assert call.completion and call.completion_tokens > 0 and call.prompt_tokens > 0 and not call.cached
+
+    # cached like any LM: a new LM on the same checkpoint replays the call without generating
+    from evu_programs.lm.meter import CallMeter
+
+    meter = CallMeter()
+    with meter.scope("decide"):
+        again = make_lm(f"hf:{out}")(messages=call.messages)
+    assert again == [call.completion] and meter.calls[0].cached
