@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import pytest
 from conftest import calls_of, write_sft
@@ -102,6 +103,21 @@ def test_three_steps_then_one_real_step(gold_run, tiny_base, tmp_path, sw_spec, 
     from evu_programs.lm.meter import CallMeter
 
     meter = CallMeter()
-    with meter.scope("decide"):
+    with meter.scope("decide"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # messages= is how the adapter calls in DSPy 3.4
         again = make_lm(f"hf:{out}")(messages=call.messages)
     assert again == [call.completion] and meter.calls[0].cached
+
+
+def test_cli_trains_and_prints_the_model_string(gold_run, tiny_base, tmp_path):
+    from typer.testing import CliRunner
+
+    from evu_programs.cli.app import app
+
+    data = write_sft(gold_run, tmp_path / "pc.jsonl", "prompt-completion")
+    args = ["train-sft", str(data), "--out", str(tmp_path / "c"), "--base-model", str(tiny_base)]
+    done = CliRunner().invoke(app, [*args, "--steps", "2", "--lr", "3e-3", "--max-length", "8192"])
+    assert done.exit_code == 0, done.output
+    assert f"--model hf:{tmp_path / 'c'}" in done.stdout and "2 steps" in done.stdout
+    assert json.loads((tmp_path / "c" / "train_config.json").read_text())["format"] == "prompt-completion"
+    assert len((tmp_path / "c" / "loss.jsonl").read_text().splitlines()) == 2
