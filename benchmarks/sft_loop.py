@@ -111,69 +111,7 @@ def evaluate(model_dir: Path, tasks: list[evu.Task], max_steps: int, out: Path) 
     }
 
 
-def main() -> None:
-    fmt = argparse.RawDescriptionHelpFormatter
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
-    parser.add_argument("--per-subtask", type=int, default=4, help="train variations per subtask")
-    parser.add_argument("--steps", type=int, default=30)
-    parser.add_argument("--batch", type=int, default=2)
-    parser.add_argument("--lr", type=float, default=1e-4)
-    parser.add_argument("--eval-per-subtask", type=int, default=1, help="held-out unseen tasks per subtask")
-    parser.add_argument("--eval-max-steps", type=int, default=8)
-    parser.add_argument("--work", type=Path, default=None, help="keep everything here (default: a temp dir)")
-    args = parser.parse_args()
-    work = args.work or Path(tempfile.mkdtemp(prefix="evu-sft-loop-"))
-    work.mkdir(parents=True, exist_ok=True)
-    timings = {}
-
-    data = work / "sft" / "sft.jsonl"
-    if data.is_file():  # a second pass on the same --work reuses the expert runs and their export
-        runs = sorted(p.parent for p in (work / "expert").rglob("episodes.jsonl"))
-        dropped, exporter = 0, "reused from an earlier pass in --work"
-    else:
-        t = time.perf_counter()
-        runs, dropped = expert_runs(_pick("train", args.per_subtask), work / "expert")
-        timings["annotate_s"] = time.perf_counter() - t
-        t = time.perf_counter()
-        data, exporter = export_messages(runs, work / "sft")
-        timings["export_s"] = time.perf_counter() - t
-    samples = sum(1 for line in data.read_text().splitlines() if line.strip())
-    t = time.perf_counter()
-    base = prepare_base_model("smollm2-135m")
-    timings["prepare_base_s"] = time.perf_counter() - t
-    trained = train_sft(
-        data,
-        out=work / f"trained-{args.steps}x{args.batch}",
-        base_model="smollm2-135m",
-        steps=args.steps,
-        batch_size=args.batch,
-        learning_rate=args.lr,
-        on_step=lambda p: print(f"  step {p.step}: loss {p.loss:.4f} ({p.seconds:.0f} s)", file=sys.stderr),
-    )
-    timings["train_s"] = trained.seconds
-    held_out = _pick("unseen", args.eval_per_subtask)
-    rows = {
-        "base": evaluate(base, held_out, args.eval_max_steps, work / "eval-base"),
-        "trained": evaluate(trained.out, held_out, args.eval_max_steps, work / "eval-trained"),
-    }
-    summary = {
-        "expert_episodes": len(runs),
-        "expert_dropped": dropped,
-        "samples": samples,
-        "exporter": exporter,
-        "train_steps": args.steps,
-        "batch": args.batch,
-        "lr": args.lr,
-        "loss_first": trained.losses[0],
-        "loss_last": trained.losses[-1],
-        "held_out_tasks": [t.id for t in held_out],
-        **{k: round(v, 1) for k, v in timings.items()},
-        "eval": rows,
-        "work": str(work),
-    }
-    (work / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps({k: v for k, v in summary.items() if k != "eval"}, indent=2))
-    print()
+def _table(rows: dict[str, dict]) -> None:
     print(
         "| model | steps | steps that parse | actions the env accepts | success | mean score "
         "| completion tokens / step | prompt tokens / step | s / step |"
@@ -185,6 +123,93 @@ def main() -> None:
             f"| {r['mean_score']:.1f} | {r['completion_tokens_per_step']:.1f} "
             f"| {r['prompt_tokens_per_step']:.0f} | {r['seconds_per_step']:.1f} |"
         )
+
+
+def _write(path: Path, value: dict) -> None:
+    path.write_text(json.dumps(value, indent=2))
+
+
+def main() -> None:
+    fmt = argparse.RawDescriptionHelpFormatter
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
+    parser.add_argument("--per-subtask", type=int, default=4, help="train variations per subtask")
+    parser.add_argument("--steps", type=int, default=30)
+    parser.add_argument("--batch", type=int, default=2)
+    parser.add_argument("--lr", type=float, default=1e-4)
+    parser.add_argument("--eval-per-subtask", type=int, default=1, help="held-out unseen tasks per subtask")
+    parser.add_argument("--eval-max-steps", type=int, default=8)
+    parser.add_argument(
+        "--models",
+        default="base,trained",
+        help="which models to train/evaluate in this process; passes sharing --work combine their "
+        "results (one process `--models base` beside one `--models trained`; `--models none` prints)",
+    )
+    parser.add_argument("--work", type=Path, default=None, help="keep everything here (default: a temp dir)")
+    args = parser.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="evu-sft-loop-"))
+    work.mkdir(parents=True, exist_ok=True)
+    models = {m for m in args.models.split(",") if m in ("base", "trained")}
+    held_out = _pick("unseen", args.eval_per_subtask)
+
+    data = work / "sft" / "sft.jsonl"
+    if not data.is_file():
+        t = time.perf_counter()
+        runs, dropped = expert_runs(_pick("train", args.per_subtask), work / "expert")
+        annotate_s = time.perf_counter() - t
+        t = time.perf_counter()
+        data, exporter = export_messages(runs, work / "sft")
+        _write(
+            work / "data.json",
+            {
+                "expert_episodes": len(runs),
+                "expert_dropped": dropped,
+                "samples": sum(1 for line in data.read_text().splitlines() if line.strip()),
+                "exporter": exporter,
+                "annotate_s": round(annotate_s, 1),
+                "export_s": round(time.perf_counter() - t, 1),
+            },
+        )
+    if "base" in models:
+        t = time.perf_counter()
+        base = prepare_base_model("smollm2-135m")
+        prepare_s = time.perf_counter() - t
+        row = evaluate(base, held_out, args.eval_max_steps, work / "eval-base")
+        _write(work / "eval-base.json", {**row, "prepare_base_s": round(prepare_s, 1)})
+    if "trained" in models:
+        trained = train_sft(
+            data,
+            out=work / f"trained-{args.steps}x{args.batch}",
+            base_model="smollm2-135m",
+            steps=args.steps,
+            batch_size=args.batch,
+            learning_rate=args.lr,
+            on_step=lambda p: print(
+                f"  step {p.step}: loss {p.loss:.4f} ({p.seconds:.0f} s)", file=sys.stderr
+            ),  # noqa: E501
+        )
+        _write(
+            work / "train.json",
+            {
+                "train_steps": args.steps,
+                "batch": args.batch,
+                "lr": args.lr,
+                "samples_trained": trained.config.samples,
+                "dropped_too_long": trained.config.dropped_too_long,
+                "losses": trained.losses,
+                "train_s": round(trained.seconds, 1),
+            },
+        )
+        row = evaluate(trained.out, held_out, args.eval_max_steps, work / "eval-trained")
+        _write(work / "eval-trained.json", row)
+    summary = {"held_out_tasks": [t.id for t in held_out], "eval_max_steps": args.eval_max_steps}
+    for name in ("data", "train"):
+        if (work / f"{name}.json").is_file():
+            summary.update(json.loads((work / f"{name}.json").read_text()))
+    names = [n for n in ("base", "trained") if (work / f"eval-{n}.json").is_file()]
+    rows = {n: json.loads((work / f"eval-{n}.json").read_text()) for n in names}
+    print(json.dumps({**summary, "work": str(work)}, indent=2))
+    print()
+    _table(rows)
 
 
 if __name__ == "__main__":

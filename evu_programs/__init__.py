@@ -57,6 +57,7 @@ __all__ = [
     "register_variant",
     "run",
     "tasks",
+    "train_sft",
     "variants",
 ]
 
@@ -67,4 +68,8 @@ def __getattr__(name: str):
         from evu_programs.runs.runner import run
 
         return run
+    if name == "train_sft":  # the training recipe (the `train` extra); nothing heavy until called
+        from evu_programs.train.sft import train_sft
+
+        return train_sft
     raise AttributeError(name)
