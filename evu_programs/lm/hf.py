@@ -6,8 +6,9 @@ Everything above the engine is DSPy's: the disk cache, callbacks, usage tracking
 
 The LM's model string is `hf/<folder name>@<fingerprint>`, the fingerprint being a hash of the
 checkpoint's config and weight files, so a retrained checkpoint in the same folder never replays
-cache entries of the old one. The checkpoint is loaded once per process and shared by every LM
+cache entries of the old one. Each fingerprint is loaded once per process and shared by every LM
 built on it; one lock serialises generation (torch already uses every core for one request).
+Decoding is greedy whatever the temperature, so the same prompt always gets the same answer.
 
 A transformers engine takes no GBNF grammar, so runs on it use `--constrain none` (the run
 refuses a grammar with one line before any episode starts)."""
@@ -26,7 +27,7 @@ __all__ = ["hf_lm", "checkpoint_fingerprint", "HF_PREFIX", "DEFAULT_MAX_TOKENS"]
 HF_PREFIX = "hf:"
 DEFAULT_MAX_TOKENS = 256
 _WEIGHTS = ("*.safetensors", "*.bin")
-_loaded: dict[Path, tuple[Any, Any, threading.Lock]] = {}
+_loaded: dict[tuple[Path, str], tuple[Any, Any, threading.Lock]] = {}
 _load_lock = threading.Lock()
 
 
@@ -49,9 +50,10 @@ def _check_checkpoint(path: Path) -> None:
         raise MissingDataError(f"{path} holds no weights (*.safetensors or *.bin)")
 
 
-def _load(path: Path) -> tuple[Any, Any, threading.Lock]:
+def _load(path: Path, name: str) -> tuple[Any, Any, threading.Lock]:
+    """The model, tokenizer and generation lock of checkpoint `path` as fingerprinted in `name`."""
     with _load_lock:
-        if path not in _loaded:
+        if (path, name) not in _loaded:
             try:
                 import torch
                 from transformers import AutoModelForCausalLM, AutoTokenizer
@@ -62,8 +64,8 @@ def _load(path: Path) -> tuple[Any, Any, threading.Lock]:
             tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
             model = AutoModelForCausalLM.from_pretrained(path, local_files_only=True, dtype=torch.float32)
             model.eval()
-            _loaded[path] = (model, tokenizer, threading.Lock())
-        return _loaded[path]
+            _loaded[(path, name)] = (model, tokenizer, threading.Lock())
+        return _loaded[(path, name)]
 
 
 class TransformersEngine:
@@ -80,7 +82,7 @@ class TransformersEngine:
         from dspy.lm15 import Message, Response, TextPart, Usage
 
         validate_request(request)
-        model, tokenizer, lock = _load(self.path)
+        model, tokenizer, lock = _load(self.path, self.name)
         messages = []
         if request.system is not None:
             system = (

@@ -121,3 +121,21 @@ def test_cli_trains_and_prints_the_model_string(gold_run, tiny_base, tmp_path):
     assert f"--model hf:{tmp_path / 'c'}" in done.stdout and "2 steps" in done.stdout
     assert json.loads((tmp_path / "c" / "train_config.json").read_text())["format"] == "prompt-completion"
     assert len((tmp_path / "c" / "loss.jsonl").read_text().splitlines()) == 2
+
+
+def test_fingerprint_follows_the_weights(tiny_base, tmp_path):
+    import shutil
+
+    import torch
+    from transformers import AutoModelForCausalLM
+
+    from evu_programs.lm.hf import checkpoint_fingerprint, hf_lm
+
+    copy = shutil.copytree(tiny_base, tmp_path / "copy")
+    assert checkpoint_fingerprint(copy) == checkpoint_fingerprint(tiny_base)
+    model = AutoModelForCausalLM.from_pretrained(copy)
+    with torch.no_grad():
+        next(model.parameters()).add_(1e-3)
+    model.save_pretrained(copy)
+    assert checkpoint_fingerprint(copy) != checkpoint_fingerprint(tiny_base)
+    assert hf_lm(copy).model == f"hf/copy@{checkpoint_fingerprint(copy)}"  # the cache key changes too
