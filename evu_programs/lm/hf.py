@@ -9,6 +9,8 @@ checkpoint's config and weight files, so a retrained checkpoint in the same fold
 cache entries of the old one. Each fingerprint is loaded once per process and shared by every LM
 built on it; one lock serialises generation (torch already uses every core for one request).
 Decoding is greedy whatever the temperature, so the same prompt always gets the same answer.
+Threads: `EVU_LOCAL_THREADS`, else all cores but one, as for the embedded llama.cpp server (on
+2 busy cores, threads that wait on a descheduled peer make every step many times slower).
 
 A transformers engine takes no GBNF grammar, so runs on it use `--constrain none` (the run
 refuses a grammar with one line before any episode starts)."""
@@ -21,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from evu_programs.errors import MissingDataError, MissingDependencyError
+from evu_programs.lm.local import _threads  # the embedded server's rule: EVU_LOCAL_THREADS or cores - 1
 
 __all__ = ["hf_lm", "checkpoint_fingerprint", "HF_PREFIX", "DEFAULT_MAX_TOKENS"]
 
@@ -64,6 +67,7 @@ def _load(path: Path, name: str) -> tuple[Any, Any, threading.Lock]:
             tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
             model = AutoModelForCausalLM.from_pretrained(path, local_files_only=True, dtype=torch.float32)
             model.eval()
+            torch.set_num_threads(_threads())
             _loaded[(path, name)] = (model, tokenizer, threading.Lock())
         return _loaded[(path, name)]
 
