@@ -68,6 +68,7 @@ __all__ = [
     "run",
     "tasks",
     "variant_info",
+    "train_sft",
     "variants",
 ]
 
@@ -82,4 +83,8 @@ def __getattr__(name: str):
         from evu_programs.export.annotate import annotate
 
         return annotate
+    if name == "train_sft":  # the training recipe (the `train` extra); nothing heavy until called
+        from evu_programs.train.sft import train_sft
+
+        return train_sft
     raise AttributeError(name)

@@ -1,7 +1,8 @@
 """Model strings -> `dspy.LM` objects, and the DSPy disk cache location.
 
-`local` (or `local:<name>`) is the embedded llama.cpp model; anything else is a LiteLLM model
-string (`openai/...`, `anthropic/...`, `ollama_chat/...`, `hosted_vllm/...`)."""
+`local` (or `local:<name>`) is the embedded llama.cpp model; `hf:DIR` a transformers checkpoint
+generating in-process (`evu_programs.lm.hf`); anything else is a LiteLLM model string
+(`openai/...`, `anthropic/...`, `ollama_chat/...`, `hosted_vllm/...`)."""
 
 from __future__ import annotations
 
@@ -47,8 +48,9 @@ def configure_cache(cache_dir: str | Path | None = None) -> Path:
 
 
 def check_model(model: str) -> None:
-    """Refuse a model string LiteLLM cannot route (one line); the embedded model always passes."""
-    if is_local(model):
+    """Refuse a model string LiteLLM cannot route (one line); the embedded model and a trained
+    checkpoint (`hf:DIR`, checked when it loads) pass."""
+    if is_local(model) or model.startswith("hf:"):
         return
     import litellm
 
@@ -84,6 +86,10 @@ def make_lm(
 
         extra = {"max_tokens": max_tokens} if max_tokens else {}
         return local_lm(local_key(model), temperature=temperature, **extra, **kwargs)
+    if model.startswith("hf:"):
+        from evu_programs.lm.hf import hf_lm
+
+        return hf_lm(model[3:], temperature=temperature, **({"max_tokens": max_tokens} if max_tokens else {}))
     check_model(model)
     if engine not in (None, "auto", "litellm", "lm15"):
         raise EvuError(f"unknown engine {engine!r}; valid: auto, litellm, lm15")
