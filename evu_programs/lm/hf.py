@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from evu_programs.errors import MissingDataError, MissingDependencyError
+from evu_programs.lm.engine_io import request_messages, text_response
 from evu_programs.lm.local import _threads  # the embedded server's rule: EVU_LOCAL_THREADS or cores - 1
 
 __all__ = ["hf_lm", "checkpoint_fingerprint", "HF_PREFIX", "DEFAULT_MAX_TOKENS"]
@@ -82,18 +83,9 @@ class TransformersEngine:
     def complete(self, request: Any) -> Any:
         """Greedy generation for one canonical DSPy request."""
         import torch
-        from dspy.clients.engines.base import validate_request
-        from dspy.lm15 import Message, Response, TextPart, Usage
 
-        validate_request(request)
+        messages = request_messages(request)
         model, tokenizer, lock = _load(self.path, self.name)
-        messages = []
-        if request.system is not None:
-            system = (
-                request.system if isinstance(request.system, str) else "".join(p.text for p in request.system)
-            )
-            messages.append({"role": "system", "content": system})
-        messages.extend({"role": m.role, "content": m.text or ""} for m in request.messages)
         limit = request.config.max_tokens or DEFAULT_MAX_TOKENS
         ids = tokenizer.apply_chat_template(
             messages, add_generation_prompt=True, return_tensors="pt", return_dict=True
@@ -113,14 +105,7 @@ class TransformersEngine:
         eos = model.generation_config.eos_token_id
         eos = set(eos if isinstance(eos, list) else [eos])
         finished = len(new) < limit or (len(new) > 0 and int(new[-1]) in eos)
-        usage = Usage(input_tokens=int(ids["input_ids"].shape[1]), output_tokens=len(new))
-        return Response(
-            id=None,
-            model=self.name,
-            message=Message.assistant([TextPart(text)]),
-            finish_reason="stop" if finished else "length",
-            usage=usage,
-        )
+        return text_response(text, self.name, int(ids["input_ids"].shape[1]), len(new), finished)
 
     def close(self) -> None:
         """Nothing to release per LM: the loaded checkpoint is shared by the process."""

@@ -29,7 +29,7 @@ from evu_programs.records import LMCall
 
 __all__ = ["CallMeter", "call_settings", "demo_indices", "grammar_hash", "split_grammar"]
 
-# Where `prompting.grammar.constraint_kwargs` puts a grammar inside `extra_body`, per backend.
+# Where `lm.backends.grammar_request` puts a grammar inside `extra_body`, per backend.
 _GRAMMAR_PATHS = (("grammar",), ("guided_grammar",), ("structured_outputs", "grammar"))
 
 

@@ -6,18 +6,16 @@ from pydantic import Field, field_validator
 
 from evu_programs.lm.backends import local_key
 from evu_programs.optimize.api import BUDGETS, OPTIMIZERS
-from evu_programs.program.config import PathText, ProgramConfig, _one_of
+from evu_programs.program.config import LMSettings, ProgramConfig, TaskChoice, _one_of
 
 __all__ = ["OptimizeConfig"]
 
 
-class OptimizeConfig(ProgramConfig):
+class OptimizeConfig(LMSettings, TaskChoice, ProgramConfig):
     """A program to compose, the tasks to optimise it on, the optimiser and the LMs."""
 
     optimizer: str = Field(default="bootstrap", description="bootstrap, mipro, gepa or simba")
     train_split: str = Field(default="train", description="split whose tasks the optimiser plays")
-    split_file: PathText | None = Field(default=None, description="JSON list of [task, variation] pairs")
-    limit: int | None = Field(default=None, ge=1, description="use only the first N training tasks")
     model: str | None = Field(
         default=None,
         description="the LM that plays: 'local' or a LiteLLM model string (default: the LM "
@@ -27,13 +25,7 @@ class OptimizeConfig(ProgramConfig):
         default=None, description="LM for bootstrapping, proposals and GEPA's reflection (default: --model)"
     )
     budget: str | None = Field(default="light", description="light, medium or heavy (the optimisers' auto)")
-    engine: str | None = Field(default=None, description="DSPy transport: auto or litellm")
-    retries: int = Field(default=3, ge=0, description="LM call retries")
-    timeout: float | None = Field(default=None, gt=0, description="seconds before an LM call is abandoned")
     threads: int = Field(default=1, ge=1, description="episodes the optimiser plays in parallel")
-    cache_dir: PathText | None = Field(
-        default=None, description="DSPy disk cache shared by every call (default: EVU_CACHE_DIR or ~/.cache)"
-    )
 
     @field_validator("optimizer")
     @classmethod

@@ -9,7 +9,6 @@ import dspy
 
 from evu_programs.errors import EvuError
 from evu_programs.lm.configure import make_lm
-from evu_programs.lm.local import is_local_model
 from evu_programs.runs.store import load_manifest
 
 __all__ = ["probe_lm", "run_model"]
@@ -20,8 +19,7 @@ def run_model(run_dir: Path) -> str | None:
     manifest = load_manifest(Path(run_dir))
     if manifest is None:
         return None
-    model = manifest.model
-    return f"local:{model.split('/', 1)[1]}" if is_local_model(model) else model
+    return manifest.model  # the model as chosen (`local:gemma3-270m`), not the served string
 
 
 def probe_lm(run_dirs: Sequence[Path], model: str | None = None) -> dspy.BaseLM:

@@ -19,11 +19,13 @@ from __future__ import annotations
 from typing import Any
 
 from evu_programs.envs.base import EnvSpec
+from evu_programs.lm.backends import is_local
+from evu_programs.lm.constraint import Constraint
 from evu_programs.probing.prober import LogitProber
 from evu_programs.probing.questions import Question
 from evu_programs.program.agent import EvuProgram
+from evu_programs.program.config import ProgramConfig
 from evu_programs.program.variants import Variant
-from evu_programs.prompting import grammar
 from evu_programs.prompting.parsing import parse_labelled
 
 __all__ = ["ORACLE_HEADING", "oracle_messages", "OracleDecider", "decoding_constraint"]
@@ -44,11 +46,9 @@ def oracle_messages(messages: list[dict[str, Any]], questions: list[Question]) -
 
 def decoding_constraint(run_model: str, run_constrain: str, probe_model: str) -> str:
     """The constraint the oracle's next actions are decoded with (see the module docstring)."""
-    from evu_programs.lm.local import is_local_model
-
     if probe_model == run_model:
         return run_constrain
-    return "actions" if is_local_model(probe_model) else "none"
+    return "actions" if is_local(probe_model) else "none"
 
 
 def _norm(action: str) -> str:
@@ -59,7 +59,9 @@ class OracleDecider:
     """Decodes the next action of a fused run's decision, as the run did (same constraint)."""
 
     def __init__(self, variant: Variant, spec: EnvSpec, constrain: str, max_tokens: int | None = None):
-        self.program = EvuProgram(variant, spec, mode="fused", constrain="none")
+        self.program = EvuProgram(
+            variant, spec, ProgramConfig(variant=variant.name, env=spec.name, mode="fused")
+        )
         self.spec, self.constrain, self.max_tokens = spec, constrain, max_tokens
         self.fields = list(self.program.decide.signature.output_fields)
 
@@ -69,15 +71,10 @@ class OracleDecider:
             kwargs["max_tokens"] = self.max_tokens
         if self.constrain == "none":
             return kwargs
-        formats = grammar.fields_from_signature(self.program.decide.signature)
-        if self.constrain == "actions":
-            templates = [a.template for a in self.spec.action_templates()]
-            gbnf = grammar.build_gbnf(
-                formats, mode="actions", actions=valid or None, action_templates=templates
-            )
-        else:
-            gbnf = grammar.build_gbnf(formats, mode="format")
-        return {**kwargs, **grammar.constraint_kwargs(model, gbnf)}
+        constraint = Constraint.for_model(self.constrain, model)
+        templates = [a.template for a in self.spec.action_templates()]
+        gbnf = constraint.grammar(self.program.decide.signature, valid or None, templates)
+        return {**kwargs, **constraint.request(gbnf)}
 
     def next_action(
         self, prober: LogitProber, messages: list[dict[str, Any]], valid: list[str]

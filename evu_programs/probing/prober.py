@@ -13,6 +13,7 @@ import warnings
 from typing import Any
 
 from evu_programs.errors import EvuError
+from evu_programs.lm.backends import is_local
 from evu_programs.probing.logits import Reading, read_top_logprobs, top_logprobs_of
 
 __all__ = ["LogitProber", "NoLogprobsError", "QUESTION_PROMPT", "question_turn", "check_logprobs_supported"]
@@ -39,9 +40,7 @@ def _no_logprobs(model: str) -> NoLogprobsError:
 
 def check_logprobs_supported(model: str) -> None:
     """Raise `NoLogprobsError` when LiteLLM knows that `model`'s provider takes no `logprobs`."""
-    from evu_programs.lm.local import is_local_model
-
-    if is_local_model(model):
+    if is_local(model):
         return
     import litellm
 

@@ -96,8 +96,9 @@ class _RunProber:
         self.biases: dict[tuple[str, str, str], Reading] = {}
         self.decider = None
         if oracle and manifest.mode == "fused":
-            same = prober.model == manifest.model
-            constrain = decoding_constraint(manifest.model, manifest.constrain, prober.model)
+            served = manifest.served_model or manifest.model  # what the run's calls went to
+            same = prober.model == served
+            constrain = decoding_constraint(served, manifest.constraint_kind, prober.model)
             max_tokens = manifest.lm_kwargs.get("max_tokens") if same else None
             self.decider = OracleDecider(self.variant, self.spec, constrain, max_tokens)
 

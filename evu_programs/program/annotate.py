@@ -11,17 +11,15 @@ the program's own output format (`LMCall.origin == "expert"`): that pair is the 
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import dspy
 from dspy.utils.exceptions import AdapterParseError
 
-from evu_programs.envs.base import EnvSpec, Task
+from evu_programs.envs.base import Task
 from evu_programs.errors import EvuError
-from evu_programs.lm.constraint import NO_CONSTRAINT, Constraint
 from evu_programs.lm.meter import CallMeter, call_settings, demo_indices, grammar_hash
 from evu_programs.program.agent import EvuProgram
-from evu_programs.program.config import ProgramConfig
-from evu_programs.program.variants import Variant
 from evu_programs.prompting.labels import field_label
 from evu_programs.prompting.templates import render
 from evu_programs.records import LMCall
@@ -50,14 +48,8 @@ class AnnotatingProgram(EvuProgram):
     variant's other fields. Takes `EvuProgram`'s arguments;
     `AnnotatingProgram.of(evu.build(...))` makes one from a built program."""
 
-    def __init__(
-        self,
-        variant: Variant,
-        spec: EnvSpec,
-        config: ProgramConfig | None = None,
-        constraint: Constraint = NO_CONSTRAINT,
-    ):
-        super().__init__(variant, spec, config, constraint)
+    def __init__(self, *args: Any, **kwargs: Any):  # `EvuProgram`'s arguments
+        super().__init__(*args, **kwargs)
         self._path = threading.local()  # the expert path of the episode this thread plays
         strict = self.config.strict_estimate
         hidden = {s.name for s in self.variant.steps if "observation" in s.hidden_inputs}

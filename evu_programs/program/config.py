@@ -12,7 +12,16 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from evu_programs.errors import EvuError, UnknownNameError
 
-__all__ = ["ProgramConfig", "MODES", "CONSTRAINTS", "ADAPTER_NAMES", "validated", "PathText"]
+__all__ = [
+    "ProgramConfig",
+    "TaskChoice",
+    "LMSettings",
+    "MODES",
+    "CONSTRAINTS",
+    "ADAPTER_NAMES",
+    "validated",
+    "PathText",
+]
 
 MODES = ("fused", "chained")
 CONSTRAINTS = ("none", "format", "actions")
@@ -100,3 +109,25 @@ class ProgramConfig(BaseModel):
             raise EvuError(
                 f"--constrain {self.constraint_kind} needs the text adapter (the grammar is labelled text)"
             )
+
+
+class TaskChoice(BaseModel):
+    """Which tasks of a split: a list file instead of the split's own, and a cap."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    split_file: PathText | None = Field(default=None, description="JSON list of [task, variation] pairs")
+    limit: int | None = Field(default=None, ge=1, description="only the first N tasks")
+
+
+class LMSettings(BaseModel):
+    """How LM calls are made and cached (DSPy's and LiteLLM's own settings)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    engine: str | None = Field(default=None, description="DSPy transport: auto or litellm")
+    retries: int = Field(default=3, ge=0, description="LM call retries (DSPy/LiteLLM's own)")
+    timeout: float | None = Field(default=None, gt=0, description="seconds before an LM call is abandoned")
+    cache_dir: PathText | None = Field(
+        default=None, description="DSPy disk cache (default: EVU_CACHE_DIR or ~/.cache)"
+    )

@@ -14,7 +14,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from evu_programs.errors import UnknownNameError
 from evu_programs.lm.backends import local_key
-from evu_programs.program.config import PathText, ProgramConfig
+from evu_programs.program.config import LMSettings, PathText, ProgramConfig, TaskChoice
 
 __all__ = ["RunConfig", "RunManifest", "OPERATIONAL", "SCHEMA_VERSION"]
 
@@ -23,16 +23,13 @@ SCHEMA_VERSION = 2
 OPERATIONAL = frozenset({"workers", "retries", "timeout", "cache_dir", "backend", "ray_address"})
 
 
-class RunConfig(ProgramConfig):
+class RunConfig(LMSettings, TaskChoice, ProgramConfig):
     """Everything `run()` needs besides the output directory (and optional callbacks)."""
 
     split: str = Field(
         default="unseen", description="a split of the env, e.g. train, seen, paper-seen or unseen"
     )
-    split_file: PathText | None = Field(default=None, description="JSON list of [task, variation] pairs")
-    limit: int | None = Field(default=None, ge=1, description="run only the first N tasks")
     model: str = Field(default="local", description="'local' (embedded) or a LiteLLM model string")
-    engine: str | None = Field(default=None, description="DSPy transport: auto or litellm")
     program: PathText | None = Field(
         default=None, description="a saved program file to run instead of a fresh build"
     )
@@ -42,11 +39,6 @@ class RunConfig(ProgramConfig):
     ray_address: str | None = Field(
         default=None,
         description="with --backend ray: auto or HOST:PORT of a cluster (default: a new local one)",
-    )
-    retries: int = Field(default=3, ge=0, description="LM call retries (DSPy/LiteLLM's own)")
-    timeout: float | None = Field(default=None, gt=0, description="seconds before an LM call is abandoned")
-    cache_dir: PathText | None = Field(
-        default=None, description="DSPy disk cache (default: EVU_CACHE_DIR or ~/.cache)"
     )
 
     @field_validator("backend")

@@ -13,6 +13,7 @@ from typing import Any
 
 import dspy
 
+from evu_programs.lm.engine_io import request_messages, text_response
 from evu_programs.prompting.adapter import FORMAT_HEADER
 from evu_programs.prompting.labels import field_label
 
@@ -73,33 +74,12 @@ class _ScriptedEngine:
         self.owner = owner
 
     def complete(self, request):
-        from dspy.clients.engines.base import validate_request
-        from dspy.lm15 import Message, Response, TextPart, Usage
-
-        validate_request(request)
-        messages = []
-        if request.system is not None:
-            system = (
-                request.system if isinstance(request.system, str) else "".join(p.text for p in request.system)
-            )
-            messages.append({"role": "system", "content": system})
-        messages.extend({"role": m.role, "content": m.text or ""} for m in request.messages)
+        messages = request_messages(request)
         with self.owner._lock:
             self.owner.requests.append(messages)
         text = self.owner.responder(messages)
         prompt_tokens = sum(len(str(m["content"]).split()) for m in messages)  # whitespace tokens
-        usage = Usage(
-            input_tokens=prompt_tokens,
-            output_tokens=len(text.split()),
-            total_tokens=prompt_tokens + len(text.split()),
-        )
-        return Response(
-            id=None,
-            model=self.owner.model,
-            message=Message.assistant([TextPart(text)]),
-            finish_reason="stop",
-            usage=usage,
-        )
+        return text_response(text, self.owner.model, prompt_tokens, len(text.split()))
 
     def close(self) -> None:
         pass

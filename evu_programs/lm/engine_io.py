@@ -1,0 +1,41 @@
+"""What an in-process DSPy engine (`complete(Request) -> Response`) reads and writes.
+
+Our in-process engines (the trained checkpoint's, the scripted test LM's) take a DSPy request
+as plain chat messages and hand back one text completion; these two helpers are that glue."""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["request_messages", "text_response"]
+
+
+def request_messages(request: Any) -> list[dict[str, str]]:
+    """The request (validated) as `[{"role", "content"}, ...]`, its system text first."""
+    from dspy.clients.engines.base import validate_request
+
+    validate_request(request)
+    messages = []
+    if request.system is not None:
+        system = (
+            request.system if isinstance(request.system, str) else "".join(p.text for p in request.system)
+        )
+        messages.append({"role": "system", "content": system})
+    messages.extend({"role": m.role, "content": m.text or ""} for m in request.messages)
+    return messages
+
+
+def text_response(text: str, model: str, input_tokens: int, output_tokens: int, finished: bool = True) -> Any:
+    """A DSPy response holding one assistant text, with its token usage."""
+    from dspy.lm15 import Message, Response, TextPart, Usage
+
+    usage = Usage(
+        input_tokens=input_tokens, output_tokens=output_tokens, total_tokens=input_tokens + output_tokens
+    )
+    return Response(
+        id=None,
+        model=model,
+        message=Message.assistant([TextPart(text)]),
+        finish_reason="stop" if finished else "length",
+        usage=usage,
+    )
