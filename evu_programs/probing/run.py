@@ -27,7 +27,8 @@ from evu_programs.probing.replay import StepTruth, replay_truth
 from evu_programs.probing.rows import ActionRow, ConsistencyRow, OracleRow, ProbeRow
 from evu_programs.probing.stages import StageContext, decision_messages, stage_contexts
 from evu_programs.program.variants import get_variant
-from evu_programs.records import EpisodeRecord, RunManifest, StepRecord
+from evu_programs.records import EpisodeRecord, StepRecord
+from evu_programs.runs.config import RunManifest
 from evu_programs.runs.store import EPISODES, MANIFEST, load_manifest, read_episodes
 
 __all__ = ["ProbeReport", "probe_runs", "probe_run", "check_options", "load_run", "CASE_CHOICES"]
