@@ -75,7 +75,7 @@ class ProgramConfig(BaseModel):
         description="decoding constraint: none, format or actions (default: actions for the "
         "embedded model, none otherwise)",
     )
-    env_options: dict[str, Any] = Field(
+    env_options: Annotated[dict[str, Any], BeforeValidator(lambda v: {} if v is None else v)] = Field(
         default_factory=dict, description="passed to the env's constructor, as KEY=VALUE"
     )
 

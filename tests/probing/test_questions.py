@@ -153,7 +153,7 @@ def test_alfworld_clean_property(alfworld_env):
 def test_virtualhome_answers_follow_the_gold_program():
     from evu_programs.envs.virtualhome import SPEC
 
-    env = SPEC.make_env()
+    env = SPEC.make_env(goals="derived")  # file628_2 has no annotated goal
     env.reset(SPEC.task("file628_2"))  # Drink: walk to the cupboard, open it, take a glass, ...
     answers = {}
     for action in ["walk to dining room", "walk to cupboard", "open cupboard", "grab water glass"]:

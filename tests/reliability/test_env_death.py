@@ -37,6 +37,13 @@ class _DyingSpec(LightSpec):
 
     def __init__(self, deaths: int):
         self.deaths, self.made = deaths, 0
+        # its own name: the process-wide keeper hands idle envs to any spec of the same class and
+        # name, and this spec's envs must be its own
+        self.name = f"dying-{deaths}"
+
+    @property
+    def instructions_template(self) -> str:
+        return "light/instructions.jinja"
 
     def make_env(self, **options):
         self.made += 1
