@@ -14,7 +14,7 @@ import typer
 from evu_programs.errors import EvuError
 from evu_programs.runs.secrets import redact
 
-__all__ = ["fail", "user_errors", "check_out_dir", "quiet_third_party"]
+__all__ = ["fail", "user_errors", "check_out_dir"]
 
 EXIT_OK, EXIT_EPISODE_ERRORS, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -70,15 +70,6 @@ def _check_ours(out: Path) -> None:
                 EpisodeRecord.model_validate_json(line)
             except (ValidationError, ValueError) as exc:
                 raise EvuError(f"--out {out}: episodes.jsonl holds lines that are not episodes") from exc
-
-
-def quiet_third_party() -> None:
-    """Keep LiteLLM's own hints (its provider list, "Give Feedback" banners) off the terminal:
-    the error they decorate reaches the user as one line of ours."""
-    import litellm
-
-    litellm.suppress_debug_info = True
-    litellm.set_verbose = False
 
 
 def user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, check_out_dir, quiet_third_party, user_errors
+from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, check_out_dir, user_errors
 from evu_programs.cli.options import takes_config
 from evu_programs.program.config import validated
 from evu_programs.runs.config import RunConfig
@@ -33,7 +33,6 @@ def run_command(
     recorded as an error (rerun with --resume to redo those), 2 on bad input."""
     config = validated(RunConfig, **given)
     check_out_dir(out)
-    quiet_third_party()
     title = f"{config.variant} on {config.env}/{config.split}"
     with ProgressDisplay(title) as shown:
         from evu_programs.runs.metrics import format_summary, summarize

@@ -47,13 +47,23 @@ def configure_cache(cache_dir: str | Path | None = None) -> Path:
     return path
 
 
+def quiet_litellm() -> Any:
+    """LiteLLM, imported with its own hints (provider lists, "Give Feedback" banners) kept off the
+    terminal: the errors they decorate reach the user as one line of ours. Only remote models need
+    LiteLLM; the embedded model's calls never import it (about 5 s saved at start)."""
+    import litellm
+
+    litellm.suppress_debug_info = True
+    litellm.set_verbose = False
+    return litellm
+
+
 def check_model(model: str) -> None:
     """Refuse a model string LiteLLM cannot route (one line); the embedded model and a trained
     checkpoint (`hf:DIR`, checked when it loads) pass."""
     if is_local(model) or model.startswith("hf:"):
         return
-    import litellm
-
+    litellm = quiet_litellm()
     try:
         litellm.get_llm_provider(model)
     except Exception:

@@ -42,7 +42,9 @@ def check_logprobs_supported(model: str) -> None:
     """Raise `NoLogprobsError` when LiteLLM knows that `model`'s provider takes no `logprobs`."""
     if is_local(model):
         return
-    import litellm
+    from evu_programs.lm.configure import quiet_litellm
+
+    litellm = quiet_litellm()
 
     try:
         params = litellm.get_supported_openai_params(model=model)
