@@ -61,9 +61,8 @@ def main() -> None:
     finally:
         ray.shutdown()
         shutil.rmtree(ray_tmp, ignore_errors=True)
-    print_table(
-        ["backend", "workers", "episodes", "LM calls", "wall s", "ideal s", "ideal/wall", "errors"], rows
-    )
+    header = ["backend", "workers", "episodes", "LM calls", "wall s", "ideal s", "ideal/wall", "errors"]
+    print_table(f"light env, mock provider at {args.latency * 1000:.0f} ms", header, rows)
     overhead = (walls["ray"] - walls["threads"]) * args.workers / args.episodes
     print(f"Ray overhead per episode (worker-seconds): {overhead:.3f} s; target ideal/wall >= 0.85 for Ray")
 
