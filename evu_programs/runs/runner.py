@@ -170,11 +170,6 @@ def _both(first: Callable[..., None], second: Callable[..., None] | None) -> Cal
     return lambda *args: (first(*args), second(*args))
 
 
-def served_of(lm: dspy.BaseLM) -> str:
-    """The model string an LM object sends its calls to."""
-    return describe_lm(lm)[0]
-
-
 def run(
     variant: str | Variant | None = None,
     env: str | EnvSpec | None = None,
@@ -305,10 +300,10 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
         program = build(chosen, spec, cfg.mode, lm=lm, **knobs)
         if cfg.program:
             program.load(cfg.program)
-    if is_local(served_of(lm)) and todo:  # the fixed prefix reaches the prompt cache while envs start
+    served, lm_kwargs = describe_lm(lm)
+    if is_local(served) and todo:  # the fixed prefix reaches the prompt cache while envs start
         phases.begin("warming the embedded model's prompt cache with the instructions...")
         _background(warm_prompt_cache, lm, program.first_system_message())
-    served, lm_kwargs = describe_lm(lm)
     manifest = RunManifest(
         **cfg.model_dump(),
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
