@@ -1,4 +1,4 @@
-"""Episodes on a Ray cluster: one actor per worker, each with its own program copy and env.
+"""Episodes on a Ray cluster: threaded actors, each with its own program copy and envs.
 
 The driver ships each actor a *recipe*, not the program: the variant and env spec by name when
 they are registered (by value, through Ray's cloudpickle, when they are your own), the
@@ -9,14 +9,25 @@ environment); an LM object given to `run()` is shipped as it is, and so is the e
 (its server runs in the driver, reachable on this node only, so a multi-node cluster refuses it).
 Finished records stream back and the driver stays the only writer of the run directory.
 
-An actor that dies (its process killed, the node lost) has its episode retried once on a new
-actor; a second death records the episode as an error. Ctrl-C kills the actors and keeps every
-finished episode."""
+An actor is a Python process that plays several episodes at once in threads (`--workers` slots
+spread over at most one actor per cluster CPU), so a run pays a few process starts (each imports
+DSPy), not one per worker. Actors are generic: they take a run's recipe with its first episode
+and stay alive for the driver's process (bounded by `EVU_RAY_ACTORS`, default the cluster's
+CPUs), so the next run of a grid, a repeated `evu.run` or an optimiser trial finds them started,
+with their envs kept. A run that started a local cluster leaves it up for the same reason; it
+stops when the process exits.
+
+An actor that dies (its process killed, the node lost) has each of its episodes retried once on
+a new actor; a second death records the episode as an error. Ctrl-C kills the run's actors and
+keeps every finished episode."""
 
 from __future__ import annotations
 
+import itertools
+import math
 import os
 import socket
+import threading
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -30,7 +41,10 @@ from evu_programs.program.agent import EvuProgram
 from evu_programs.program.variants import Variant, get_variant, variants
 from evu_programs.records import EpisodeRecord
 
-__all__ = ["check_address", "connect", "ray_episodes", "cluster_facts"]
+__all__ = ["check_address", "connect", "join", "prestart", "ray_episodes", "cluster_facts", "kept_actors"]
+
+#: Episodes one actor may play at once (its thread pool); the driver never submits more.
+MAX_SLOTS = 64
 
 
 def _ray() -> Any:
@@ -58,7 +72,8 @@ def check_address(address: str | None) -> None:
 
 def connect(address: str | None) -> bool:
     """Join the cluster at `address` ("auto" or HOST:PORT), or start a local one sized to this
-    machine when None. Returns True when this call started the cluster (the caller stops it)."""
+    machine when None (it lives as long as this process, for the next runs). Returns True when
+    this call started the cluster."""
     ray = _ray()
     if ray.is_initialized():
         return False
@@ -81,10 +96,6 @@ def cluster_facts() -> dict[str, Any]:
     ray = _ray()
     nodes = [n for n in ray.nodes() if n.get("Alive")]
     return {"nodes": len(nodes), "cpus": int(ray.cluster_resources().get("CPU", 0))}
-
-
-def _same_steps(a: Variant, b: Variant) -> bool:
-    return [(s.name, s.outputs) for s in a.steps] == [(s.name, s.outputs) for s in b.steps]
 
 
 def _recipe(program: EvuProgram) -> dict[str, Any]:
@@ -132,23 +143,130 @@ def _unpack_lm(shipped: Any) -> dspy.BaseLM:
 
 
 class _EpisodeActor:
-    """Plays episodes with its own program copy, env and LM (a Ray actor class)."""
+    """Plays the episodes of any run, several at once in threads (a Ray actor class).
 
-    def __init__(self, recipe: dict[str, Any], lm: Any, lm_settings: dict[str, Any]):
+    A run arrives as a key and a reference to its recipe, LM and settings; the first episode of
+    a run builds its program copy and LM here, and the later ones reuse them."""
+
+    KEEP_RUNS = 2  # programs of earlier runs kept (a grid interleaves no runs; 2 covers a hand-over)
+
+    def __init__(self) -> None:
+        from evu_programs.runs import episode  # noqa: F401 - imports paid at start, not in an episode
+
+        self._runs: dict[str, tuple[EvuProgram, Any, str]] = {}
+        self._lock = threading.Lock()
+
+    def _setup(self, run_key: str, shipped: list[Any]) -> tuple[EvuProgram, Any, str]:
         from evu_programs.lm.configure import configure_cache, make_lm
 
-        configure_cache(lm_settings.pop("cache_dir"))
-        self.model = lm_settings.pop("model")
-        self.lm = _unpack_lm(lm) if lm is not None else make_lm(self.model, **lm_settings)
-        self.program = _rebuild(recipe)
+        with self._lock:
+            if run_key not in self._runs:
+                recipe, lm, settings = _ray().get(shipped[0])
+                settings = dict(settings)
+                configure_cache(settings.pop("cache_dir"))
+                model = settings.pop("model")
+                made = _unpack_lm(lm) if lm is not None else make_lm(model, **settings)
+                self._runs[run_key] = (_rebuild(recipe), made, model)
+                for old in list(self._runs)[: -self.KEEP_RUNS]:
+                    self._runs.pop(old)[0].close()  # its envs go back to this process's keeper
+            return self._runs[run_key]
 
-    def play(self, task: Task) -> str:
+    def play(self, run_key: str, shipped: list[Any], task: Task) -> str:
         from evu_programs.runs.episode import play_episode
 
-        return play_episode(self.program, task, self.lm, self.model).model_dump_json()
+        program, lm, model = self._setup(run_key, shipped)
+        return play_episode(program, task, lm, model).model_dump_json()
 
     def pid(self) -> int:
         return os.getpid()
+
+
+class _Pool:
+    """The actors this driver process has started, kept for its later runs."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._cluster: str | None = None
+        self.actors: list[Any] = []
+
+    def _check_cluster(self, ray: Any) -> None:
+        context = ray.get_runtime_context()
+        here = f"{context.gcs_address}/{context.get_job_id()}"
+        if here != self._cluster:  # a new cluster or a new connection: the old handles are void
+            self._cluster, self.actors = here, []
+
+    def spawn(self) -> Any:
+        ray = _ray()
+        actor_class = ray.remote(num_cpus=0, max_restarts=0, max_concurrency=MAX_SLOTS)(_EpisodeActor)
+        return actor_class.options(scheduling_strategy="SPREAD").remote()
+
+    def ensure(self, n: int) -> list[Any]:
+        """At least `n` actors (started now when missing; their processes start in the background)."""
+        ray = _ray()
+        with self._lock:
+            self._check_cluster(ray)
+            while len(self.actors) < n:
+                self.actors.append(self.spawn())
+            return list(self.actors[:n])
+
+    def replace(self, dead: Any) -> Any:
+        with self._lock:
+            fresh = self.spawn()
+            self.actors = [fresh if a is dead else a for a in self.actors]
+            if fresh not in self.actors:
+                self.actors.append(fresh)
+            return fresh
+
+    def drop(self, actors: Sequence[Any]) -> None:
+        ray = _ray()
+        with self._lock:
+            gone = {id(a) for a in actors}
+            self.actors = [a for a in self.actors if id(a) not in gone]
+        for actor in actors:
+            ray.kill(actor)
+
+    def trim(self, keep: int) -> None:
+        with self._lock:
+            extra, self.actors = self.actors[keep:], self.actors[:keep]
+        for actor in extra:
+            _ray().kill(actor)
+
+
+_POOL = _Pool()
+_RUNS = itertools.count()
+
+
+def _layout(workers: int, episodes: int) -> list[int]:
+    """Episode slots per actor: `min(workers, episodes)` slots over at most one actor per cluster
+    CPU (more only when an actor would pass `MAX_SLOTS`)."""
+    slots = max(1, min(workers, episodes))
+    cpus = max(1, cluster_facts()["cpus"])
+    n = max(math.ceil(slots / MAX_SLOTS), min(slots, cpus))
+    return [slots // n + (i < slots % n) for i in range(n)]
+
+
+def prestart(workers: int, episodes: int) -> None:
+    """Start the actors a run of `episodes` on `workers` slots will use (call once connected: the
+    processes start while the driver builds its program)."""
+    _POOL.ensure(len(_layout(workers, episodes)))
+
+
+def join(address: str | None, workers: int, episodes: int) -> dict[str, Any]:
+    """Connect (`connect`), start the run's actors (`prestart`); the cluster's facts."""
+    connect(address)
+    if episodes:
+        prestart(workers, episodes)
+    return cluster_facts()
+
+
+def kept_actors() -> int:
+    """Actors this process keeps for its next runs."""
+    return len(_POOL.actors)
+
+
+def _keep_limit() -> int:
+    raw = os.environ.get("EVU_RAY_ACTORS", "")
+    return max(1, int(raw)) if raw.strip().isdigit() else max(1, cluster_facts()["cpus"])
 
 
 def ray_episodes(
@@ -161,7 +279,7 @@ def ray_episodes(
     ship_lm: bool,
     lm_settings: dict[str, Any],
 ) -> Iterator[EpisodeRecord]:
-    """Play `todo` on `workers` actors; yields each finished record as it arrives.
+    """Play `todo` on `workers` slots of the kept actors; yields each finished record as it arrives.
 
     `ship_lm` sends the driver's LM object to the actors (an LM given to `run()`, or the embedded
     model's); otherwise each actor makes its own from `model` and `lm_settings`."""
@@ -172,33 +290,45 @@ def ray_episodes(
             "the embedded local model runs in this process: on a multi-node Ray cluster each node would need "
             "its own; use a served model (--model openai/..., hosted_vllm/...) with --backend ray"
         )
-    actor_class = ray.remote(num_cpus=0, max_restarts=0)(_EpisodeActor)
-    recipe = ray.put(_recipe(program))
-    settings = {"model": model, **lm_settings}
-    shipped = ray.put(_portable_lm(lm)) if ship_lm else None
+    if not todo:
+        return
+    layout = _layout(workers, len(todo))
+    keys = itertools.count()
+    handles = {next(keys): a for a in _POOL.ensure(len(layout))}  # slot-table key -> actor
+    free = dict(zip(handles, layout, strict=True))
+    replaced: dict[int, int] = {}  # a dead actor's key -> its replacement's
+    run_key = f"{os.getpid()}-{next(_RUNS)}"
+    shipped = [ray.put((_recipe(program), _portable_lm(lm) if ship_lm else None,
+                        {"model": model, **lm_settings}))]  # fmt: skip
 
-    def spawn() -> Any:
-        return actor_class.remote(recipe, shipped, dict(settings))
+    def owner(key: int) -> int:
+        while key in replaced:
+            key = replaced[key]
+        return key
 
     queue = list(todo)
     tries: dict[str, int] = {}
-    pending: dict[Any, tuple[Any, Task]] = {}
-    actors = [spawn() for _ in range(min(workers, len(queue)))]
-    idle = list(actors)
+    pending: dict[Any, tuple[int, Task]] = {}
+    finished = False
     try:
         while queue or pending:
-            while queue and idle:
-                actor, task = idle.pop(), queue.pop(0)
-                pending[actor.play.remote(task)] = (actor, task)
+            while queue and any(free.values()):
+                key = max(free, key=free.__getitem__)  # the actor with the most free slots
+                free[key] -= 1
+                task = queue.pop(0)
+                pending[handles[key].play.remote(run_key, shipped, task)] = (key, task)
             ready, _ = ray.wait(list(pending), num_returns=1)
-            ref = ready[0]
-            actor, task = pending.pop(ref)
+            key, task = pending.pop(ready[0])
             try:
-                yield EpisodeRecord.model_validate_json(ray.get(ref))
-                idle.append(actor)
+                record = EpisodeRecord.model_validate_json(ray.get(ready[0]))
             except ray.exceptions.RayActorError as exc:  # the actor's process died mid-episode
+                if key not in replaced:  # its first lost episode: a new actor takes its slots
+                    fresh = next(keys)
+                    handles[fresh] = _POOL.replace(handles.pop(key))
+                    free[fresh] = free.pop(key)  # its other episodes free their slots as they fail
+                    replaced[key] = fresh
+                free[owner(key)] += 1
                 tries[task.id] = tries.get(task.id, 0) + 1
-                idle.append(spawn())  # a fresh actor takes its place
                 if tries[task.id] < 2:
                     queue.insert(0, task)
                 else:
@@ -207,8 +337,12 @@ def ray_episodes(
                         episode_id=task.id, task=task, variant=program.variant.name, mode=program.mode,
                         model=model, error=f"RayActorError: {first} (twice: the episode was retried once)",
                     )  # fmt: skip
+                continue
+            free[key] += 1
+            yield record
+        finished = True
     finally:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        for actor in {id(a): a for a in actors + idle}.values():
-            ray.kill(actor)
+        if not finished:  # Ctrl-C or a closed generator: killing the actors stops their episodes
+            _POOL.drop(list(handles.values()))
+        else:
+            _POOL.trim(_keep_limit())

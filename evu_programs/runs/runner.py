@@ -292,6 +292,10 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
     todo = [t for t in chosen_tasks if t.id not in done_ids]
     if cfg.backend == "threads" and todo:  # slow env starts (JVMs) overlap the LM setup below
         prestart_envs(spec, min(cfg.workers, len(todo)), todo, **cfg.env_options)
+    cluster = None
+    if cfg.backend == "ray":  # in this thread: Ray ties its processes to the thread that starts them
+        phases.begin(f"connecting to Ray ({cfg.ray_address or 'a new local cluster'})...")
+        cluster = ray_backend.join(cfg.ray_address, cfg.workers, len(todo))  # actors start meanwhile
     if lm is None:
         lm = starting.result() if starting else make_lm(cfg.model, **_lm_settings(cfg))
     owned = program is None
@@ -315,11 +319,8 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
         git_revision=_git_revision(),
         n_tasks=len(chosen_tasks),
     )
-    stop_cluster = False
-    if cfg.backend == "ray":
-        phases.begin(f"connecting to Ray ({cfg.ray_address or 'a new local cluster'})...")
-        stop_cluster = ray_backend.connect(cfg.ray_address)
-        manifest = manifest.model_copy(update={"cluster": ray_backend.cluster_facts()})
+    if cluster is not None:
+        manifest = manifest.model_copy(update={"cluster": cluster})
         settings = {"cache_dir": cfg.cache_dir, **_lm_settings(cfg)}
         ship = given_lm or is_local(cfg.model)
         played = ray_backend.ray_episodes(program, todo, lm, model=cfg.model, workers=cfg.workers,
@@ -339,10 +340,6 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
     finally:
         if owned:  # a program the caller built stays theirs to close
             program.close()
-        if stop_cluster:
-            import ray
-
-            ray.shutdown()
     order = {t.id: i for i, t in enumerate(chosen_tasks)}
     records.sort(key=lambda r: order.get(r.episode_id, len(order)))
     return RunResult(out=store.out, manifest=manifest, records=records)

@@ -95,6 +95,40 @@ def test_an_actor_killed_mid_episode_is_retried_once(cluster, tmp_path):
     assert all(r.error is None and r.success for r in result.records)
 
 
+def _actor_pids() -> set[int]:
+    from evu_programs.runs import ray_backend
+
+    return set(ray.get([a.pid.remote() for a in ray_backend._POOL.actors]))
+
+
+def test_threaded_actors_are_few_and_kept_for_the_next_run(cluster, tmp_path):
+    """4 episodes in flight on a 2-CPU cluster: 2 actor processes, which the next run reuses."""
+    from evu_programs.runs import ray_backend
+
+    common = dict(env=LIGHT_SPEC, split="seen", limit=8, workers=4, backend="ray")
+    first = evu.run("react", out=tmp_path / "a", model=ScriptedLM(reply_for), **common)
+    assert ray_backend.kept_actors() == 2
+    before = _actor_pids()
+    second = evu.run("react+evu", out=tmp_path / "b", model=ScriptedLM(reply_for), **common)
+    assert _actor_pids() == before and len(before) == 2 and os.getpid() not in before
+    assert all(r.success for r in first.records + second.records)
+    assert {r.variant for r in second.records} == {"react+evu"}  # the kept actors took the new recipe
+
+
+def test_every_episode_of_a_killed_threaded_actor_is_retried(cluster, tmp_path):
+    """Two episodes in flight per actor: the actor dies with both, and each is played again once."""
+    marker = tmp_path / "killed"
+    result = evu.run("react", env=LIGHT_SPEC, split="seen", limit=6, workers=4, out=tmp_path / "r",
+                     model=ScriptedLM(_kill_once(marker)), backend="ray")  # fmt: skip
+    assert marker.exists() and int(marker.read_text()) not in _actor_pids() | {os.getpid()}
+    ids = [
+        json.loads(line)["episode_id"]
+        for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()
+    ]
+    assert sorted(ids) == sorted(set(ids)) and len(ids) == 6
+    assert all(r.error is None and r.success for r in result.records)
+
+
 _DRIVER = """
 import sys, dspy, evu_programs as evu
 from evu_programs.testing.lightenv import LIGHT_SPEC
