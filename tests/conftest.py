@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+# a cache of this session's own (DSPy's calls, env transitions), shared with its subprocesses:
+# no test passes on what an earlier session left in ~/.cache
+os.environ.setdefault("EVU_CACHE_DIR", tempfile.mkdtemp(prefix="evu-test-cache-"))
 
 import pytest  # noqa: E402
 

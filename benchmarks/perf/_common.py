@@ -207,6 +207,10 @@ class TimedSpec(EnvSpec):
         # from the untimed envs of the inner spec
         return ("timed", self.inner.env_key(**options) if hasattr(self.inner, "env_key") else self.inner.name)
 
+    def transition_key(self, **options: Any) -> str | None:
+        # timed envs play the inner env's dynamics: they share its stored transitions
+        return self.inner.transition_key(**options) if hasattr(self.inner, "transition_key") else None
+
     def action_templates(self) -> list:
         return self.inner.action_templates()
 

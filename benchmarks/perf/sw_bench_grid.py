@@ -68,7 +68,7 @@ def main() -> None:
         (root / "grid.toml").write_text(
             f'name = "grid"\nenvs = ["scienceworld"]\nsplits = ["unseen"]\n'
             f"variants = {json.dumps(VARIANTS)}\n"
-            f"[run]\nworkers = {args.workers}\nmax_steps = {args.max_steps}\n"
+            f"[run]\nworkers = {args.workers}\nmax_steps = {args.max_steps}\nenv_cache = false\n"
             '[split_files.scienceworld]\nunseen = "tasks.json"\n'
         )
         cells = []

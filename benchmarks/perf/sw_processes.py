@@ -4,7 +4,8 @@ Each row is a fresh Python process that does what `evu run --model openai/...` d
 order: imports, the task list, the envs' background start (where `evu.run` starts them, before
 it builds the LM), the LM from a model string (the LiteLLM import), the run. The wall time is
 the process's whole life, measured from outside. "on demand" rows skip the background start
-(each env starts its JVM at its first reset), as the project did before.
+(each env starts its JVM at its first reset), as the project did before. The env transition
+cache is off: the rows play the same tasks, and the second would replay the first's steps.
 
     python benchmarks/perf/sw_processes.py [--latency 1.0] [--episodes 8]"""
 
@@ -41,7 +42,7 @@ def child(args: argparse.Namespace) -> None:
     lm = make_lm("openai/mock", api_base=args.api_base, api_key="mock", cache=False, num_retries=0)
     built = time.perf_counter()
     result = evu.run("react", env=spec, split="bench", out=args.out, model=lm, tasks=tasks,
-                     workers=args.workers, max_steps=args.max_steps)  # fmt: skip
+                     workers=args.workers, max_steps=args.max_steps, env_cache=False)  # fmt: skip
     done = time.perf_counter()
     print(json.dumps({"imports": imported - started, "lm": built - imported, "run": done - built,
                       "calls": sum(r.lm_calls for r in result.records), "errors": result.errors,

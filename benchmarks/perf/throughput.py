@@ -99,7 +99,8 @@ def main() -> None:
                     spec = evu.get_spec("scienceworld")
                     out = Path(tmp) / f"sw-{w}-{mode}"
                     row = measure(args.variant, spec, tasks, w, lm, args.latency, out,
-                                  early=mode != "on demand", max_steps=args.sw_max_steps)  # fmt: skip
+                                  early=mode != "on demand", max_steps=args.sw_max_steps,
+                                  env_cache=False)  # fmt: skip
                     sw_rows.append([mode, *row])
             fresh_envs()
             print_table(f"throughput, ScienceWorld (max {args.sw_max_steps} steps, JVM starts and task loads "
@@ -109,7 +110,8 @@ def main() -> None:
         "\nengines: on demand = each env starts its JVM at its first reset; prestart = the run's JVMs"
         " queued\nin the background (staggered) when the clock starts, where evu.run starts them;"
         " both start cold;\nkept = the same run again in the same process, on the envs the"
-        " previous run left with the keeper\nideal = LM calls x latency / workers;"
+        " previous run left with the keeper (env transition cache off in every row)"
+        "\nideal = LM calls x latency / workers;"
         " bound = max(ideal, longest episode's calls x latency);"
         "\nenv fixed = env starts (JVMs) + resets (task loads) per worker, which overlapping LM calls"
         " cannot hide;\nbusy = time workers spent in episodes / (workers x wall); ms/call = LM call time"

@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from evu_programs.cli.errors import user_errors
-from evu_programs.runs.report import build_comparison, load_runs, print_tables, to_markdown, write_csv
 
 __all__ = ["report"]
 
@@ -25,6 +24,7 @@ def report(
     ] = None,
 ) -> None:
     """Compare runs: methods as rows, env x split success rates as columns, +evu gains, cost."""
+    from evu_programs.runs.report import build_comparison, load_runs, print_tables, to_markdown, write_csv
     table = build_comparison(load_runs(run_dirs))  # EvuError (exit 2) on a missing dir or an empty run
     if markdown:
         typer.echo(to_markdown(table), nl=False)

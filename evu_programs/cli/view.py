@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from evu_programs.cli.errors import user_errors
-from evu_programs.view import write_report
 
 __all__ = ["view"]
 
@@ -22,6 +21,7 @@ def view(
     title: Annotated[str | None, typer.Option("--title", help="Page title (default: the run names).")] = None,
 ) -> None:
     """Write a static trajectory viewer: run summaries, the episode list, step timelines, side by side."""
+    from evu_programs.view import write_report
     path = write_report(run_dirs, out, title)
     size = path.stat().st_size / 1e6
     typer.echo(f"wrote {path} ({size:.1f} MB); open {path.resolve().as_uri()} in a browser", err=True)

@@ -138,6 +138,13 @@ class EnvSpec(ABC):
         return (type(self).__module__, type(self).__qualname__, self.name,
                 json.dumps(options, sort_keys=True, default=repr))  # fmt: skip
 
+    def transition_key(self, **options: Any) -> str | None:
+        """For an env whose reset and steps are a function of the task and the actions so far:
+        a string naming its dynamics under `options` (engine version, settings that change
+        what it says), under which its transitions may be stored and replayed
+        (`evu_programs.program.envcache`). None (the default): never replayed."""
+        return None
+
     def world_state(self, env: TextEnv) -> WorldState | None:
         """The ground truth of `env`'s current state, read-only (used by the belief probes).
 

@@ -9,13 +9,12 @@ import dspy
 
 from evu_programs.envs.base import Task
 from evu_programs.errors import EvuError, UnknownNameError
+from evu_programs.optimize.config import BUDGETS, OPTIMIZERS
 from evu_programs.optimize.metrics import SUCCESS, episode_metric, gepa_metric
 from evu_programs.program.agent import EvuProgram
 
 __all__ = ["optimize", "OPTIMIZERS", "BUDGETS", "as_examples"]
 
-OPTIMIZERS = ("bootstrap", "mipro", "gepa", "simba")
-BUDGETS = ("light", "medium", "heavy")
 
 
 def as_examples(tasks: Sequence[Task | dspy.Example]) -> list[dspy.Example]:

@@ -5,10 +5,13 @@ from __future__ import annotations
 from pydantic import Field, field_validator
 
 from evu_programs.lm.backends import local_key
-from evu_programs.optimize.api import BUDGETS, OPTIMIZERS
 from evu_programs.program.config import LMSettings, ProgramConfig, TaskChoice, _one_of
 
-__all__ = ["OptimizeConfig"]
+__all__ = ["OptimizeConfig", "OPTIMIZERS", "BUDGETS"]
+
+#: The DSPy optimisers `evu optimize` runs (see `optimize.api`), and the auto budgets it passes.
+OPTIMIZERS = ("bootstrap", "mipro", "gepa", "simba")
+BUDGETS = ("light", "medium", "heavy")
 
 
 class OptimizeConfig(LMSettings, TaskChoice, ProgramConfig):

@@ -10,11 +10,12 @@ import dspy
 from evu_programs.envs.registry import get_spec
 from evu_programs.envs.registry import tasks as load_tasks
 from evu_programs.errors import EvuError
-from evu_programs.lm.configure import configure_cache, describe_lm, make_lm
+from evu_programs.lm.configure import describe_lm, make_lm
 from evu_programs.optimize.api import optimize
 from evu_programs.optimize.config import OptimizeConfig
 from evu_programs.program.agent import EvuProgram
 from evu_programs.program.build import build
+from evu_programs.program.envcache import configure_caches
 
 __all__ = ["optimize_to_file"]
 
@@ -33,7 +34,7 @@ def optimize_to_file(config: OptimizeConfig, out: str | Path, **settings: Any) -
     train = load_tasks(spec, config.train_split, config.split_file)[: config.limit]
     if not train:
         raise EvuError(f"no tasks in {spec.name} split {config.train_split!r}")
-    configure_cache(config.cache_dir)
+    configure_caches(config.cache_dir, config.env_cache)
     lm_args = dict(engine=config.engine, retries=config.retries, timeout=config.timeout)
     if config.model is not None:
         lm = make_lm(config.model, **lm_args)

@@ -121,7 +121,8 @@ class TaskChoice(BaseModel):
 
 
 class LMSettings(BaseModel):
-    """How LM calls are made and cached (DSPy's and LiteLLM's own settings)."""
+    """How LM calls are made and cached (DSPy's and LiteLLM's own settings), and whether env
+    transitions are cached beside them."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -130,4 +131,8 @@ class LMSettings(BaseModel):
     timeout: float | None = Field(default=None, gt=0, description="seconds before an LM call is abandoned")
     cache_dir: PathText | None = Field(
         default=None, description="DSPy disk cache (default: EVU_CACHE_DIR or ~/.cache)"
+    )
+    env_cache: bool = Field(
+        default=True,
+        description="store and replay a deterministic env's steps (ScienceWorld) in the cache dir's envs/",
     )

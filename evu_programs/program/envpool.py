@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from evu_programs.envs.base import EnvSpec, Task, TextEnv
+from evu_programs.program import envcache
 
 __all__ = ["EnvPool", "EnvKeeper", "KEEPER", "prestart_envs", "close_kept_envs"]
 
@@ -103,6 +104,7 @@ class EnvPool:
     ) -> None:  # fmt: skip
         self.spec, self.options, self.keep = spec, dict(options or {}), keep
         self._key: Hashable = spec.env_key(**self.options)
+        self._transitions: str | None = spec.transition_key(**self.options)
         self._keeper = keeper
         self._private: list[TextEnv] = []
         self._used: set[int] = set()  # ids of the envs this pool has leased
@@ -140,22 +142,35 @@ class EnvPool:
             with self._lock:
                 self._private.append(env)
 
-    @contextmanager
-    def lease(self) -> Iterator[TextEnv]:
+    def _leased(self) -> TextEnv:
         env = self._take()
         with self._lock:
             self._used.add(id(env))
+        return env
+
+    @contextmanager
+    def lease(self) -> Iterator[TextEnv]:
+        """An env for one episode. With a transition cache configured (`envcache`) and a spec
+        that allows it, a `CachedEnv` that leases a real env only at its first uncached step."""
+        cache = envcache.active() if self._transitions is not None else None
+        taken: list[TextEnv] = []
+
+        def take() -> TextEnv:
+            taken.append(self._leased())
+            return taken[-1]
+
         broken = False
         try:
-            yield env
+            yield envcache.CachedEnv(self._transitions, take, cache) if cache is not None else take()
         except BaseException:
             broken = True  # an env that raised mid-episode may be in any state: do not reuse it
             raise
         finally:
-            if broken:
-                env.close()
-            else:
-                self._give_back(env)
+            for env in taken:
+                if broken:
+                    env.close()
+                else:
+                    self._give_back(env)
 
     @property
     def size(self) -> int:

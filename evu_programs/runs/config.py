@@ -20,7 +20,7 @@ __all__ = ["RunConfig", "RunManifest", "OPERATIONAL", "SCHEMA_VERSION"]
 
 SCHEMA_VERSION = 2
 #: Settings a resumed run may change.
-OPERATIONAL = frozenset({"workers", "retries", "timeout", "cache_dir", "backend", "ray_address"})
+OPERATIONAL = frozenset({"workers", "retries", "timeout", "cache_dir", "env_cache", "backend", "ray_address"})
 
 
 class RunConfig(LMSettings, TaskChoice, ProgramConfig):

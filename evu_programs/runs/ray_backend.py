@@ -157,13 +157,14 @@ class _EpisodeActor:
         self._lock = threading.Lock()
 
     def _setup(self, run_key: str, shipped: list[Any]) -> tuple[EvuProgram, Any, str]:
-        from evu_programs.lm.configure import configure_cache, make_lm
+        from evu_programs.lm.configure import make_lm
+        from evu_programs.program.envcache import configure_caches
 
         with self._lock:
             if run_key not in self._runs:
                 recipe, lm, settings = _ray().get(shipped[0])
                 settings = dict(settings)
-                configure_cache(settings.pop("cache_dir"))
+                configure_caches(settings.pop("cache_dir"), settings.pop("env_cache", True))
                 model = settings.pop("model")
                 made = _unpack_lm(lm) if lm is not None else make_lm(model, **settings)
                 self._runs[run_key] = (_rebuild(recipe), made, model)

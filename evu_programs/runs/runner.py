@@ -22,11 +22,12 @@ from evu_programs.envs.registry import get_spec
 from evu_programs.envs.registry import tasks as load_tasks
 from evu_programs.errors import EvuError, MissingDataError, UnknownNameError
 from evu_programs.lm.backends import check_backend, is_local
-from evu_programs.lm.configure import check_model, configure_cache, describe_lm, make_lm
+from evu_programs.lm.configure import check_model, describe_lm, make_lm
 from evu_programs.lm.local import warm_prompt_cache
 from evu_programs.program.agent import EvuProgram
 from evu_programs.program.build import build
 from evu_programs.program.config import ProgramConfig, validated
+from evu_programs.program.envcache import configure_caches
 from evu_programs.program.envpool import prestart_envs
 from evu_programs.program.progress import StepListener
 from evu_programs.program.state import check_file
@@ -272,7 +273,7 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
                 )
         finished = [r for r in store.existing() if r.error is None]
         store.keep_only(finished)  # drops errored episodes and any torn line
-    configure_cache(cfg.cache_dir)
+    configure_caches(cfg.cache_dir, cfg.env_cache)
     starting = None
     if lm is None and is_local(cfg.model):  # load the weights while the tasks load
         phases.begin(f"starting the embedded model {cfg.model} (weights load and server start)...")
@@ -321,7 +322,7 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
     )
     if cluster is not None:
         manifest = manifest.model_copy(update={"cluster": cluster})
-        settings = {"cache_dir": cfg.cache_dir, **_lm_settings(cfg)}
+        settings = {"cache_dir": cfg.cache_dir, "env_cache": cfg.env_cache, **_lm_settings(cfg)}
         ship = given_lm or is_local(cfg.model)
         played = ray_backend.ray_episodes(program, todo, lm, model=cfg.model, workers=cfg.workers,
                                           ship_lm=ship, lm_settings=settings)  # fmt: skip

@@ -126,3 +126,21 @@ def test_agent_never_imports_a_concrete_env():
             for target in _imported("evu_programs.program.x", False, node):
                 if target.startswith("evu_programs.envs."):
                     assert target.split(".")[2] in ("base", "registry"), (path, target)
+
+
+def test_the_facade_and_the_cli_import_no_dspy():
+    """`import evu_programs` and the CLI's modules load no DSPy, LiteLLM or engine: `evu run` can
+    start its JVMs before the runner's imports (seconds) begin."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, evu_programs, evu_programs.cli.app\n"
+        "heavy = [m for m in ('dspy', 'litellm', 'scienceworld', 'torch', 'ray') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+        "assert callable(evu_programs.export) and callable(evu_programs.optimize)\n"
+        "import evu_programs.export.annotate, evu_programs.optimize.config\n"
+        "assert callable(evu_programs.export) and callable(evu_programs.optimize)  # not the subpackages\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr

@@ -123,6 +123,24 @@ def test_a_spare_engine_loads_the_next_tasks_ahead(reference) -> None:
     env.close()
 
 
+def test_starts_queued_before_the_tasks_are_known_load_the_tasks_given_later(reference) -> None:
+    """`evu run` queues its JVMs before it has its task list; the run's own prestart then hands
+    them their first tasks, which they load as soon as they are up, with no extra start."""
+    tasks = [task for task, *_ in reference.values()][:2]
+    before = engines.stats()["started"]
+    SPEC.prestart(2, ())  # as the CLI does, right after parsing its options
+    SPEC.prestart(2, tasks)  # as the run does, once the tasks are loaded
+    assert engines.stats()["queued"] == 2
+    envs = [SPEC.make_env(), SPEC.make_env()]
+    loads = [counting_loads(env) for env in envs]
+    for env, (task, gold, start, steps) in zip(envs, list(reference.values())[:2], strict=True):
+        assert play(env, task, gold) == (start, steps)
+    assert loads == [[], []]  # both tasks were loaded in the background, by the early starts
+    assert engines.stats()["started"] - before == 2
+    for env in envs:
+        env.close()
+
+
 def test_runs_share_engines_one_start_per_worker(reference, tmp_path: Path) -> None:
     """A 3-cell bench grid at one worker starts one JVM; episodes match the package's."""
     import evu_programs as evu
@@ -134,7 +152,7 @@ def test_runs_share_engines_one_start_per_worker(reference, tmp_path: Path) -> N
     (tmp_path / "grid.toml").write_text(
         'name = "g"\nenvs = ["scienceworld"]\nsplits = ["unseen"]\n'
         'variants = ["nothinking", "react", "react+evu"]\n'
-        '[run]\nworkers = 1\nenv_options = {jvm_heap = "320m"}\n'
+        '[run]\nworkers = 1\nenv_cache = false\nenv_options = {jvm_heap = "320m"}\n'  # every step live
         '[split_files.scienceworld]\nunseen = "one.json"\n'
     )
 

@@ -13,7 +13,15 @@ import pytest
 
 import evu_programs as evu
 from evu_programs.envs.scienceworld.spec import ScienceWorldSpec
+from evu_programs.program import envcache
 from evu_programs.testing.optimizing import optimizer_lm
+
+
+@pytest.fixture(autouse=True)
+def live_envs():
+    """These tests are about which program leases which engine: every step is played live (an
+    earlier run in this process may have turned the env transition cache on)."""
+    envcache.configure(None)
 
 
 class TrackedEnv:

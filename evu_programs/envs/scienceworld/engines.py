@@ -59,6 +59,7 @@ class _Pending:
     heap: str | None
     key: LoadKey | None  # the task it holds freshly loaded once `future` is done
     future: Future = field(default_factory=Future)
+    sealed: bool = False  # its JVM is up and `key` was read: a task given later is not loaded
 
 
 class _Engines:
@@ -93,6 +94,14 @@ class _Engines:
             self._live.add(engine)
         return load(engine, key) if key is not None else engine
 
+    def _start_queued(self, item: _Pending) -> Any:
+        """A queued start: its task is read once the JVM is up, so a start queued before the
+        run's task list was known (`prestart` with no loads) still loads the task given later."""
+        engine = self._start(item.heap)
+        with self._lock:
+            key, item.sealed = item.key, True
+        return load(engine, key) if key is not None else engine
+
     def _next_planned(self) -> LoadKey | None:
         """The first planned task no queued start or spare holds (call with the lock held)."""
         held = {p.key for p in self._queued + self._spares}
@@ -116,12 +125,17 @@ class _Engines:
         with self._lock:
             starting = sum(not p.future.done() for p in self._queued + self._spares)
             room = max_engines() - len(self._live) - starting
-            count = max(0, min(n, room))
+            mine = [p for p in self._queued if p.heap == heap]  # queued earlier, not taken yet
+            loads = list(loads)
+            for item in mine:  # starts queued before the tasks were known take the first tasks
+                if item.key is None and not item.sealed and loads:
+                    item.key = loads.pop(0)
+            count = max(0, min(n - len(mine), room))
             items = [_Pending(heap, loads[i] if i < len(loads) else None) for i in range(count)]
             self._plan = list(loads[count:])
             self._queued += items
             for item in items:
-                self._submit(item, lambda item=item: self._start(item.heap, item.key))
+                self._submit(item, lambda item=item: self._start_queued(item))
             for spare in self._spares:  # spares left from an earlier run: on to this run's tasks
                 if spare.heap == heap and spare.future.done() and spare.key not in self._plan:
                     self._spares.remove(spare)

@@ -22,7 +22,15 @@ from py4j.java_gateway import CallbackServerParameters, GatewayParameters, JavaG
 from scienceworld import ScienceWorldEnv  # this module is imported only when an engine is started
 from scienceworld.constants import BASEPATH, JAR_PATH
 
-__all__ = ["ENGINE_FLAGS", "Engine", "archive_file", "cache_root", "start_engine", "cds_enabled"]
+__all__ = [
+    "ENGINE_FLAGS",
+    "Engine",
+    "archive_file",
+    "cache_root",
+    "start_engine",
+    "cds_enabled",
+    "runtime_tag",
+]
 
 #: Flags for a server that lives for one process, measured in benchmarks/perf/sw_engine.py:
 #: the C1 compiler only and the serial collector cut a start's CPU and memory (the C2
@@ -53,7 +61,7 @@ def cds_enabled() -> bool:
     return os.environ.get("EVU_SW_CDS", "1").strip().lower() not in {"0", "false", "no", "off"}
 
 
-def _runtime_tag() -> str:
+def runtime_tag() -> str:
     """Names the jar and the Java runtime an archive was written for (an archive of another
     runtime or jar would be refused by the JVM, so it gets another file name)."""
     from importlib.metadata import version
@@ -70,7 +78,7 @@ def _runtime_tag() -> str:
 
 def archive_file() -> Path:
     """The AppCDS archive for the installed ScienceWorld jar and Java runtime."""
-    return cache_root() / f"scienceworld-{_runtime_tag()}.jsa"
+    return cache_root() / f"scienceworld-{runtime_tag()}.jsa"
 
 
 def _claim_build(target: Path) -> Path | None:

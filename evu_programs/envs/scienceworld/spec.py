@@ -185,6 +185,16 @@ class ScienceWorldSpec(EnvSpec):
         spares = int(os.environ.get("EVU_SW_SPARE_ENGINES", "1")) if len(loads) > n else 0
         engines.prestart(n, heap, loads, spares=spares)
 
+    def transition_key(self, **options: Any) -> str | None:
+        """The engine is deterministic given the task, its simplification and the actions: the
+        JVM's fixed identity hash (`jvm.ENGINE_FLAGS`) keeps even the order of listed objects
+        stable. The key names the jar and Java runtime, the simplification and those flags."""
+        from evu_programs.envs.scienceworld.env import SIMPLIFICATION
+        from evu_programs.envs.scienceworld.jvm import ENGINE_FLAGS, runtime_tag
+
+        simplification = options.get("simplification", SIMPLIFICATION)
+        return f"scienceworld|{runtime_tag()}|{simplification}|{' '.join(ENGINE_FLAGS)}"
+
     def task(self, name: str, variation: int, split: str = "") -> Task:
         """A typed task for subtask `name` (any naming) and `variation`."""
         sw_name = normalise_task_name(name)
