@@ -25,6 +25,7 @@ def report(
 ) -> None:
     """Compare runs: methods as rows, env x split success rates as columns, +evu gains, cost."""
     from evu_programs.runs.report import build_comparison, load_runs, print_tables, to_markdown, write_csv
+
     table = build_comparison(load_runs(run_dirs))  # EvuError (exit 2) on a missing dir or an empty run
     if markdown:
         typer.echo(to_markdown(table), nl=False)

@@ -22,6 +22,7 @@ def view(
 ) -> None:
     """Write a static trajectory viewer: run summaries, the episode list, step timelines, side by side."""
     from evu_programs.view import write_report
+
     path = write_report(run_dirs, out, title)
     size = path.stat().st_size / 1e6
     typer.echo(f"wrote {path} ({size:.1f} MB); open {path.resolve().as_uri()} in a browser", err=True)

@@ -16,7 +16,6 @@ from evu_programs.program.agent import EvuProgram
 __all__ = ["optimize", "OPTIMIZERS", "BUDGETS", "as_examples"]
 
 
-
 def as_examples(tasks: Sequence[Task | dspy.Example]) -> list[dspy.Example]:
     """Tasks as DSPy examples whose one input is `task` (examples pass through)."""
     return [t if isinstance(t, dspy.Example) else dspy.Example(task=t).with_inputs("task") for t in tasks]
