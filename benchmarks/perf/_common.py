@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
@@ -18,9 +18,10 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:  # `benchmarks.*` and `evu_programs` from a checkout
     sys.path.insert(0, str(ROOT))
 
-import dspy  # noqa: E402
-
 from evu_programs.envs.base import EnvSpec  # noqa: E402
+
+if TYPE_CHECKING:  # DSPy is imported by what uses it: a benchmark may start engines first
+    import dspy
 
 __all__ = ["ROOT", "mock_lm", "stopwatch", "median", "slope", "print_table", "sw_available", "EnvTimer",
            "TimedSpec", "fresh_envs", "prestart", "engine_starts", "load_note"]  # fmt: skip

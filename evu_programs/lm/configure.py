@@ -58,10 +58,23 @@ def quiet_litellm() -> Any:
     return litellm
 
 
+def _served_by_dspy(model: str) -> bool:
+    """True when DSPy 3.4's own engine (not LiteLLM) would serve `model` with default settings,
+    decided offline by DSPy's router; False when unsure (then LiteLLM checks the string)."""
+    try:
+        from dspy.clients.backend_selection import select_backend
+
+        return bool(select_backend(dspy.LM(model, cache=False)).native)
+    except Exception:  # noqa: BLE001 - another DSPy version, or a string its router refuses
+        return False
+
+
 def check_model(model: str) -> None:
     """Refuse a model string LiteLLM cannot route (one line); the embedded model and a trained
     checkpoint (`hf:DIR`, checked when it loads) pass."""
     if is_local(model) or model.startswith("hf:"):
+        return
+    if _served_by_dspy(model):  # DSPy's own client takes it: LiteLLM's import (~5 s) is not needed
         return
     litellm = quiet_litellm()
     try:

@@ -109,10 +109,16 @@ def test_same_trajectories_through_prestarted_kept_engines(reference) -> None:
     env.close()
 
 
-def test_a_spare_engine_loads_the_next_tasks_ahead(reference) -> None:
+def test_a_spare_engine_loads_the_next_tasks_ahead(reference, monkeypatch) -> None:
     """One worker, one spare: every reset finds its task loaded, results unchanged."""
-    before = engines.stats()["started"]
+    from evu_programs.envs.scienceworld import spec as sw_spec
+
     tasks = [task for task, *_ in reference.values()]
+    SPEC.prestart(1, tasks[:2])  # too few tasks per worker to pay a spare back
+    assert engines.stats()["spares"] == 0
+    engines.shutdown()
+    monkeypatch.setattr(sw_spec, "SPARE_AFTER", len(tasks))  # these 3 tasks count as a long run
+    before = engines.stats()["started"]
     SPEC.prestart(1, tasks)  # one start (loading the first task) and one spare
     env = SPEC.make_env()
     loads = counting_loads(env)

@@ -149,6 +149,10 @@ class _Catalogue:
             self._engine = None
 
 
+#: Tasks per worker from which a run starts a spare engine (see `ScienceWorldSpec.prestart`).
+SPARE_AFTER = 4
+
+
 class ScienceWorldSpec(EnvSpec):
     """ScienceWorld with the paper's setting (18 subtasks, `easy` simplification)."""
 
@@ -174,15 +178,20 @@ class ScienceWorldSpec(EnvSpec):
 
     def prestart(self, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
         """Queue `n` JVM starts in the background, the i-th loading `tasks[i]` once started,
-        and `EVU_SW_SPARE_ENGINES` (default 1) spares that load the later tasks ahead of
-        their resets, within `engines.max_engines()` alive."""
+        and, for a run of at least `SPARE_AFTER` tasks per worker, `EVU_SW_SPARE_ENGINES`
+        (default 1) spares that load the later tasks ahead of their resets, within
+        `engines.max_engines()` alive."""
         from evu_programs.envs.scienceworld import engines
         from evu_programs.envs.scienceworld.env import SIMPLIFICATION
 
         heap = options.get("jvm_heap", "384m")
         simplification = options.get("simplification", SIMPLIFICATION)
         loads = [(t.name, int(t.variation), simplification) for t in tasks]
-        spares = int(os.environ.get("EVU_SW_SPARE_ENGINES", "1")) if len(loads) > n else 0
+        # a spare costs a JVM start (~1 CPU-s) and saves a task load (~0.15 s) per episode: only a
+        # run with several tasks per worker pays it back (a 3-cell grid of 4 tasks at 2 workers
+        # took 8.0 s with a spare, 7.0 s without)
+        many = len(loads) >= SPARE_AFTER * max(n, 1)
+        spares = int(os.environ.get("EVU_SW_SPARE_ENGINES", "1")) if many else 0
         engines.prestart(n, heap, loads, spares=spares)
 
     def transition_key(self, **options: Any) -> str | None:
