@@ -1,8 +1,8 @@
 """ScienceWorld engines started ahead of need, and task loads done ahead of need.
 
 `prestart(n, loads=...)` queues `n` JVM starts on starter threads (at most
-`EVU_SW_START_CONCURRENCY` at a time, default one per core up to 4, so that starts do not
-all compete for the cores at once), the i-th loading the task it will first play. An env asks
+`EVU_SW_START_CONCURRENCY` at a time, default 1, so that starts do not all compete for the
+cores at once), the i-th loading the task it will first play. An env asks
 for its engine with `take()` at its first reset: it gets a queued start (preferring one that loaded its task;
 waiting for it if it is still starting), else it starts one itself.
 
@@ -37,10 +37,10 @@ def max_engines() -> int:
 
 
 def _concurrency() -> int:
-    """Background JVM starts at a time: `EVU_SW_START_CONCURRENCY`, else one per core up to 4
-    (on 2 cores, two at a time gave 0.62 of ideal at 4 workers against 0.54 one at a time)."""
-    raw = os.environ.get("EVU_SW_START_CONCURRENCY", "")
-    return max(1, int(raw)) if raw.strip().isdigit() else max(1, min(4, os.cpu_count() or 1))
+    """Background JVM starts at a time (`EVU_SW_START_CONCURRENCY`, default 1: on 2 cores two at
+    a time gave 0.53-0.62 of ideal at 4 workers over three runs against 0.54 one at a time, no
+    clear gain, and one at a time has the first engine ready soonest)."""
+    return max(1, int(os.environ.get("EVU_SW_START_CONCURRENCY", "1")))
 
 
 def load(engine: Any, key: LoadKey, gold: bool = False) -> Any:
