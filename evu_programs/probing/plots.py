@@ -12,22 +12,11 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from evu_programs.errors import MissingDependencyError
 from evu_programs.probing.stages import STAGE_ORDER
 from evu_programs.probing.tables import Summary
+from evu_programs.runs.figures import pyplot, save
 
 __all__ = ["plot_stages", "plot_oracle"]
-
-
-def _pyplot():
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:
-        raise MissingDependencyError(f"plots need matplotlib; pip install matplotlib ({exc})") from None
-    return plt
 
 
 def _err(mean: float, low: float, high: float) -> tuple[float, float]:
@@ -38,7 +27,7 @@ def _err(mean: float, low: float, high: float) -> tuple[float, float]:
 
 def plot_stages(table: Sequence[Summary], path: Path, title: str = "") -> Path:
     """Mean true belief value A by stage, one line per variant, the boundary at 0."""
-    plt = _pyplot()
+    plt = pyplot()
     stages = [s for s in STAGE_ORDER if any(t.stage == s for t in table)]
     stages += sorted({t.stage for t in table} - set(stages))
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
@@ -58,16 +47,12 @@ def plot_stages(table: Sequence[Summary], path: Path, title: str = "") -> Path:
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=120)
 
 
 def plot_oracle(lines: Sequence[dict[str, object]], path: Path) -> Path:
     """Bars of mean A w/o and w/ the oracle BI per variant; a second panel for valid next actions."""
-    plt = _pyplot()
+    plt = pyplot()
     variants = sorted({str(line["variant"]) for line in lines})
     has_actions = any("valid_share" in line for line in lines)
     fig, axes = plt.subplots(1, 2 if has_actions else 1, figsize=(9 if has_actions else 5.5, 4.2))
@@ -117,8 +102,4 @@ def plot_oracle(lines: Sequence[dict[str, object]], path: Path) -> Path:
         ax.legend(fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=120)

@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from evu_programs.errors import MissingDependencyError
 from evu_programs.program.variants import variant_info
+from evu_programs.runs.figures import pyplot, save
 from evu_programs.runs.metrics import SplitSummary, wilson_interval
 from evu_programs.runs.report import Comparison, TableRow
 
@@ -95,13 +95,7 @@ def _bars(ax, groups, bars, value_of, labels: bool = False) -> None:  # noqa: AN
 
 def plot_comparison(table: Comparison, out: str | Path, title: str | None = None) -> Path:
     """Draw the ablation and cost panels of `table` into a PNG (or any format matplotlib knows)."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:  # pragma: no cover - depends on the install
-        raise MissingDependencyError('plots need matplotlib: pip install -e ".[plots]"') from exc
+    plt = pyplot()
 
     groups, bars, cells = _layout(table)
     envs = list(dict.fromkeys((c.env, c.generated) for c in table.columns))
@@ -142,8 +136,4 @@ def plot_comparison(table: Comparison, out: str | Path, title: str | None = None
     fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize=9, frameon=False)
     if title:
         fig.suptitle(title, fontsize=12, fontweight="bold")
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save(fig, out, dpi=110)

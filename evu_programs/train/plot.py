@@ -5,24 +5,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt  # noqa: E402
-
-from evu_programs.train.losslog import LossPoint  # noqa: E402
+from evu_programs.runs.figures import pyplot, save
+from evu_programs.train.losslog import LossPoint
 
 __all__ = ["plot_losses"]
 
 
 def plot_losses(points: Sequence[LossPoint], path: str | Path) -> Path:
     """Draw loss against step into `path` and return it."""
-    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=120)
+    fig, ax = pyplot().subplots(figsize=(5, 3.2), dpi=120)
     ax.plot([p.step for p in points], [p.loss for p in points], marker="o", markersize=3)
     ax.set_xlabel("optimisation step")
     ax.set_ylabel("training loss (assistant tokens)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+    return save(fig, path, dpi=120)

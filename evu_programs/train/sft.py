@@ -220,8 +220,10 @@ def train_sft(
 
 def _plot(out: Path, log: Any) -> None:
     """`loss.png` when matplotlib (the `plots` extra) is installed."""
+    from evu_programs.errors import MissingDependencyError
+    from evu_programs.train.plot import plot_losses
+
     try:
-        from evu_programs.train.plot import plot_losses
-    except ImportError:
+        plot_losses(log.points, out / "loss.png")
+    except MissingDependencyError:
         return
-    plot_losses(log.points, out / "loss.png")
