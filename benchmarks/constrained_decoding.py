@@ -28,22 +28,13 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import dspy  # noqa: E402
+from _tasks import one_per_subtask  # noqa: E402
 
 import evu_programs as evu  # noqa: E402
 from evu_programs.lm.local import local_lm, shutdown_local_servers  # noqa: E402
 from evu_programs.lm.local_models import DEFAULT_LOCAL_MODEL  # noqa: E402
 
 CONSTRAINTS = ("none", "format", "actions")
-
-
-def pick_tasks(n: int) -> list[evu.Task]:
-    """The first variation of each of the first `n` unseen subtasks."""
-    chosen, seen = [], set()
-    for task in evu.tasks("scienceworld", split="unseen"):
-        if task.name not in seen:
-            seen.add(task.name)
-            chosen.append(task)
-    return chosen[:n]
 
 
 def run(constrain: str, variant: str, tasks: list[evu.Task], max_steps: int, lm: dspy.LM) -> dict:
@@ -101,7 +92,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the raw results here")
     args = parser.parse_args()
 
-    tasks = pick_tasks(args.episodes)
+    tasks = one_per_subtask(args.episodes)
     lm = local_lm(args.model, cache=False)
     print(
         f"model {lm.model}, variant {args.variant} (fused), {len(tasks)} unseen tasks, "

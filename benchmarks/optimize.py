@@ -28,6 +28,7 @@ os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import dspy  # noqa: E402
+from _tasks import one_per_subtask  # noqa: E402
 
 import evu_programs as evu  # noqa: E402
 from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv  # noqa: E402
@@ -100,12 +101,7 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=2, help="gold-path training episodes to take demos from")
     args = parser.parse_args()
 
-    seen, tasks = set(), []
-    for task in evu.tasks("scienceworld", "unseen"):
-        if task.name not in seen:
-            seen.add(task.name)
-            tasks.append(task)
-    tasks = tasks[: args.episodes]
+    tasks = one_per_subtask(args.episodes)
     state = Path(os.environ.get("TMPDIR", "/tmp")) / f"evu-bench-optimize-{os.getpid()}.json"
     demos_program(args.variant, args.demos).save(state)
     lm = local_lm(args.model, cache=False)

@@ -28,22 +28,14 @@ from pathlib import Path
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _tasks import one_per_subtask  # noqa: E402
+
 import evu_programs as evu  # noqa: E402
 from evu_programs.lm.configure import configure_cache, make_lm  # noqa: E402
 from evu_programs.probing import probe_runs  # noqa: E402
 from evu_programs.probing.tables import consistency_table, oracle_table, stage_table, to_markdown  # noqa: E402
 
 VARIANTS = ("react", "react+evu")
-
-
-def pick_tasks(n: int) -> list[evu.Task]:
-    """The first variation of each of the first `n` unseen subtasks."""
-    chosen, seen = [], set()
-    for task in evu.tasks("scienceworld", split="unseen"):
-        if task.name not in seen:
-            seen.add(task.name)
-            chosen.append(task)
-    return chosen[:n]
 
 
 def main() -> None:
@@ -62,7 +54,7 @@ def main() -> None:
 
     out = args.out or Path(tempfile.mkdtemp(prefix="evu-probe-bench-"))
     configure_cache(out / "cache")
-    tasks = pick_tasks(args.episodes)
+    tasks = one_per_subtask(args.episodes)
     timings: dict[str, float] = {}
     runs = []
     for variant in VARIANTS:
