@@ -151,19 +151,17 @@ class CachedEnv:
         return start
 
     def step(self, action: str) -> StepResult:
+        key = _chain(self._key, action)
+        stored = None if self._live else self._get(key)
+        if isinstance(stored, StepResult):
+            _count("hits")
+            result = stored
+        else:
+            _count("misses")
+            result = self._go_live().step(action)  # the real env is at the actions so far
+            self._put(key, result)
         self._actions.append(action)
-        self._key = _chain(self._key, action)
-        if not self._live:
-            stored = self._get(self._key)
-            if isinstance(stored, StepResult):
-                _count("hits")
-                return stored
-            self._actions.pop()
-            self._go_live()
-            self._actions.append(action)
-        _count("misses")
-        result = self._real().step(action)
-        self._put(self._key, result)
+        self._key = key
         return result
 
     def valid_actions(self) -> list[str]:

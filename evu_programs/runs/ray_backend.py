@@ -70,13 +70,13 @@ def check_address(address: str | None) -> None:
         raise EvuError(f"cannot reach the Ray cluster at {address}: {exc.strerror or exc}") from None
 
 
-def connect(address: str | None) -> bool:
+def connect(address: str | None) -> None:
     """Join the cluster at `address` ("auto" or HOST:PORT), or start a local one sized to this
-    machine when None (it lives as long as this process, for the next runs). Returns True when
-    this call started the cluster."""
+    machine when None (it lives as long as this process, for the next runs); nothing when this
+    process is connected already."""
     ray = _ray()
     if ray.is_initialized():
-        return False
+        return
     options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
     try:
         if address:
@@ -88,7 +88,6 @@ def connect(address: str | None) -> bool:
         raise EvuError(
             f"cannot reach the Ray cluster at {address or 'a new local cluster'}: {first}"
         ) from None
-    return not address
 
 
 def cluster_facts() -> dict[str, Any]:

@@ -138,6 +138,7 @@ def test_the_facade_and_the_cli_import_no_dspy():
         "import sys, evu_programs, evu_programs.cli.app\n"
         "heavy = [m for m in ('dspy', 'litellm', 'scienceworld', 'torch', 'ray') if m in sys.modules]\n"
         "assert not heavy, heavy\n"
+        "assert set(evu_programs.__all__) == set(evu_programs._HOMES)  # every public name has a home\n"
         "assert callable(evu_programs.export) and callable(evu_programs.optimize)\n"
         "import evu_programs.export.annotate, evu_programs.optimize.config\n"
         "assert callable(evu_programs.export) and callable(evu_programs.optimize)  # not the subpackages\n"

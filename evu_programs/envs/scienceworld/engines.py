@@ -2,9 +2,10 @@
 
 `prestart(n, loads=...)` queues `n` JVM starts on starter threads (at most
 `EVU_SW_START_CONCURRENCY` at a time, default 1, so that starts do not all compete for the
-cores at once), the i-th loading the task it will first play. An env asks
-for its engine with `take()` at its first reset: it gets a queued start (preferring one that loaded its task;
-waiting for it if it is still starting), else it starts one itself.
+cores at once), the i-th loading the task it will first play; a start queued before the tasks
+are known takes its task from the next `prestart`. An env asks for its engine with `take()` at
+its first reset: it gets a queued start (preferring one that loaded its task; waiting for it
+if it is still starting), else it starts one itself.
 
 Spare engines (`spares=`, while fewer than `max_engines()` are alive) take task loads off the
 critical path: a spare loads the run's next planned task in the background, and an env that
