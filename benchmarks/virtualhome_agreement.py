@@ -48,10 +48,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from virtualhome_reference import run_evaluator  # noqa: E402  (benchmarks/, beside this file)
 
 from evu_programs.envs.virtualhome import SPEC  # noqa: E402
-from evu_programs.envs.virtualhome.actions import verb_for_script  # noqa: E402
 from evu_programs.envs.virtualhome.annotated import ANNOTATION_FILE, annotated_goals  # noqa: E402
 from evu_programs.envs.virtualhome.env import VirtualHomeEnv  # noqa: E402
-from evu_programs.envs.virtualhome.expert import command_for  # noqa: E402
+from evu_programs.envs.virtualhome.expert import command_for, wording_for  # noqa: E402
 from evu_programs.envs.virtualhome.sim import package_dir  # noqa: E402
 
 MODELS = ("gpt-4o-2024-05-13", "llama-3-8b-chat", "gpt-3.5-turbo-0125")
@@ -99,7 +98,7 @@ def replay(env: VirtualHomeEnv, task, plan, names: dict[str, int] | None) -> dic
             if action == "PUTOBJBACK" and None not in ids:
                 command = command_for(ep, action, ids, exact=True)
             else:
-                command = _wording(action, [o.replace("_", " ") for o in objects])
+                command = wording_for(action, [o.replace("_", " ") for o in objects])
         if command is None:
             out.update(executable=False, stopped={"action": action, "objects": objects, "error": "grammar"})
             break
@@ -113,17 +112,6 @@ def replay(env: VirtualHomeEnv, task, plan, names: dict[str, int] | None) -> dic
     out.update(success=ep.success, score=ep.score, executed=list(ep.executed))
     out["hand_only"] = _hand_only(ep)
     return out
-
-
-def _wording(action: str, names: list[str]) -> str | None:
-    try:
-        verb, wording = verb_for_script(action)
-    except KeyError:
-        return None
-    if verb.arity != len(names):
-        return None
-    parts = wording.split("OBJ")
-    return "".join(p + (names[k] if k < len(names) else "") for k, p in enumerate(parts)).strip()
 
 
 @cache

@@ -26,7 +26,7 @@ from evu_programs.envs.virtualhome.actions import parse_action, script_line, ver
 from evu_programs.envs.virtualhome.episode import Episode, Scene
 from evu_programs.envs.virtualhome.sim import load_sim
 
-__all__ = ["command_for", "play", "expert_commands"]
+__all__ = ["command_for", "wording_for", "play", "expert_commands"]
 
 
 def command_for(ep: Episode, action: str, ids: list[int], exact: bool = False) -> str | None:
@@ -50,15 +50,20 @@ def command_for(ep: Episode, action: str, ids: list[int], exact: bool = False) -
             return None
         action = "PUTBACK" if place[1] == sim.environment.Relation.ON else "PUTIN"
         ids = [ids[0], place[0].id]
+    return wording_for(action, [ep.scene.namer.label(i) for i in ids])
+
+
+def wording_for(action: str, names: list[str]) -> str | None:
+    """Simulator `action` said in our grammar with the object `names` in order; None when our
+    grammar has no verb for it or the verb takes another number of objects."""
     try:
         verb, wording = verb_for_script(action)
     except KeyError:
         return None
-    if verb.arity != len(ids):
+    if verb.arity != len(names):
         return None
-    label = ep.scene.namer.label
     parts = wording.split("OBJ")
-    return "".join(p + (label(ids[k]) if k < len(ids) else "") for k, p in enumerate(parts)).strip()
+    return "".join(p + (names[k] if k < len(names) else "") for k, p in enumerate(parts)).strip()
 
 
 def play(ep: Episode, command: str) -> bool:
