@@ -145,6 +145,11 @@ class EnvSpec(ABC):
         (`evu_programs.program.envcache`). None (the default): never replayed."""
         return None
 
+    def expected_steps(self, task: Task) -> float:
+        """A guess of how many steps an episode of `task` takes, used only to start the long
+        episodes of a run first (`evu_programs.runs.dispatch`). Default: its step limit."""
+        return float(task.max_steps)
+
     def world_state(self, env: TextEnv) -> WorldState | None:
         """The ground truth of `env`'s current state, read-only (used by the belief probes).
 

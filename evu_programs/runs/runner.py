@@ -34,6 +34,7 @@ from evu_programs.program.state import check_file
 from evu_programs.program.variants import Variant, get_variant
 from evu_programs.records import EpisodeRecord
 from evu_programs.runs.config import RunConfig, RunManifest
+from evu_programs.runs.dispatch import dispatch_order, remember
 from evu_programs.runs.executors import thread_episodes
 from evu_programs.runs.progress import ProgressDisplay
 from evu_programs.runs.store import RunStore, load_manifest
@@ -290,7 +291,7 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
     if not chosen_tasks:
         raise EvuError(f"no tasks in {spec.name} split {cfg.split!r}")
     done_ids = {r.episode_id for r in finished}
-    todo = [t for t in chosen_tasks if t.id not in done_ids]
+    todo = dispatch_order(spec, [t for t in chosen_tasks if t.id not in done_ids], cfg.workers)
     if cfg.backend == "threads" and todo:  # slow env starts (JVMs) overlap the LM setup below
         prestart_envs(spec, min(cfg.workers, len(todo)), todo, **cfg.env_options)
     cluster = None
@@ -336,6 +337,7 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
         for record in played:
             store.append(record)
             records.append(record)
+            remember(record)
             if on_episode:
                 on_episode(record)
     finally:

@@ -239,6 +239,10 @@ class LightSpec(EnvSpec):
             pairs = [(name, v) for v in VARIATIONS[split] for name in TASK_TYPES]
         return [_make_task(name, v, split) for name, v in pairs]
 
+    def expected_steps(self, task: Task) -> float:
+        """The expert's path length (computed in process, in microseconds)."""
+        return float(len(LightEnv().expert_actions(task)))
+
     def action_templates(self) -> list[ActionTemplate]:
         return [
             ActionTemplate(template="go to ROOM", description="walk to another room"),
