@@ -47,8 +47,9 @@ def test_steps_seen_earlier_in_the_process_override_the_estimate():
     assert dispatch_order(flat, tasks, workers=2) == tasks  # all at the same limit: as given
     for task, steps in zip(tasks, (2, 7, 5, 1), strict=True):
         remember(EpisodeRecord(episode_id=task.id, task=task, variant="react", mode="chained", steps=steps))
-    remember(EpisodeRecord(episode_id=tasks[3].id, task=tasks[3], variant="react", mode="chained",
-                           steps=30, error="boom"))  # fmt: skip - an error says nothing of length
+    failed = EpisodeRecord(episode_id=tasks[3].id, task=tasks[3], variant="react", mode="chained", steps=30,
+                           error="boom")  # fmt: skip
+    remember(failed)  # an error says nothing of an episode's length
     assert dispatch_order(flat, tasks, workers=2) == [tasks[1], tasks[2], tasks[0], tasks[3]]
     forget()
     assert dispatch_order(flat, tasks, workers=2) == tasks
