@@ -54,7 +54,7 @@ def _load(engine, name: str, variation: int) -> float:  # noqa: ANN001
 
 def one_start(flags: tuple[str, ...], gold: dict, heap: str) -> dict:
     """Start a JVM with `flags`, play the gold paths, stop it; returns the timings."""
-    from evu_programs.envs.scienceworld.jvm import Engine
+    from evu_programs.envs.scienceworld.simulator import Engine
 
     engine = Engine(heap, flags=tuple(f for f in flags if f != CDS), cds=CDS in flags)
     try:
@@ -101,7 +101,7 @@ def part1(gold: dict, repeats: int, heap: str, sets: list[str]) -> None:
 
 
 def part2(heap: str) -> None:
-    from evu_programs.envs.scienceworld.jvm import Engine
+    from evu_programs.envs.scienceworld.simulator import Engine
 
     engine = Engine(heap)
     try:
@@ -143,7 +143,8 @@ def main() -> None:
     args = parser.parse_args()
     if not sw_available():
         raise SystemExit("ScienceWorld or Java is not installed")
-    from evu_programs.envs.scienceworld.jvm import Engine, archive_file
+    from evu_programs.envs.scienceworld.jvm import archive_file
+    from evu_programs.envs.scienceworld.simulator import Engine
 
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores shared with other jobs)")
     gold_engine = Engine(args.heap)

@@ -45,13 +45,13 @@ def test_replayed_scienceworld_episodes_equal_live_ones(tmp_path):
     live = play("live", False)
     assert [r.success for r in live.records] == [True, True]
     first = play("first", True)  # stores every transition
-    before, starts = envcache.stats(), engines.stats()["started"]
+    before, starts = envcache.stats(), engines.stats()["engines"]
     again = play("again", True)  # answered by the cache
     after = envcache.stats()
     assert _view(live.records) == _view(first.records) == _view(again.records)
     assert after["misses"] == before["misses"]
     assert after["hits"] - before["hits"] == sum(r.steps for r in again.records) + len(tasks)
-    assert engines.stats()["started"] == starts  # no engine was started for the replayed run
+    assert engines.stats()["engines"] == starts  # no engine was started for the replayed run
 
     # the first gold steps, then a step no run has taken: the env replays the prefix, then plays live
     k = 3

@@ -92,7 +92,7 @@ def test_same_trajectories_through_prestarted_kept_engines(reference) -> None:
     (first, gold1, start1, steps1), (second, gold2, start2, steps2), (third, gold3, start3, steps3) = (
         reference.values()
     )
-    before = engines.stats()["started"]
+    before = engines.stats()["engines"]
     SPEC.prestart(2, [second, first])  # two background starts, loading `second` and `first`
     env = SPEC.make_env()
     loads = counting_loads(env)
@@ -105,7 +105,7 @@ def test_same_trajectories_through_prestarted_kept_engines(reference) -> None:
     assert [key[:2] for key, _ in loads] == [(second.name, second.variation), (first.name, first.variation)]
     assert env.expert_actions(third)[: third.max_steps] == gold3
     assert play(env, third, gold3) == (start3, steps3)  # the gold load left the start state
-    assert len(loads) == 3 and engines.stats()["started"] - before == 2
+    assert len(loads) == 3 and engines.stats()["engines"] - before == 2
     env.close()
 
 
@@ -118,14 +118,14 @@ def test_a_spare_engine_loads_the_next_tasks_ahead(reference, monkeypatch) -> No
     assert engines.stats()["spares"] == 0
     engines.shutdown()
     monkeypatch.setattr(sw_spec, "SPARE_AFTER", len(tasks))  # these 3 tasks count as a long run
-    before = engines.stats()["started"]
+    before = engines.stats()["engines"]
     SPEC.prestart(1, tasks)  # one start (loading the first task) and one spare
     env = SPEC.make_env()
     loads = counting_loads(env)
     for task, gold, start, steps in reference.values():
         assert play(env, task, gold) == (start, steps)
     assert loads == []  # every load happened in the background
-    assert engines.stats()["started"] - before == 2 and engines.stats()["spares"] == 1
+    assert engines.stats()["engines"] - before == 2 and engines.stats()["spares"] == 1
     env.close()
 
 
@@ -133,7 +133,7 @@ def test_starts_queued_before_the_tasks_are_known_load_the_tasks_given_later(ref
     """`evu run` queues its JVMs before it has its task list; the run's own prestart then hands
     them their first tasks, which they load as soon as they are up, with no extra start."""
     tasks = [task for task, *_ in reference.values()][:2]
-    before = engines.stats()["started"]
+    before = engines.stats()["engines"], engines.stats()["started"]
     SPEC.prestart(2, ())  # as the CLI does, right after parsing its options
     SPEC.prestart(2, tasks)  # as the run does, once the tasks are loaded
     assert engines.stats()["queued"] == 2
@@ -142,7 +142,9 @@ def test_starts_queued_before_the_tasks_are_known_load_the_tasks_given_later(ref
     for env, (task, gold, start, steps) in zip(envs, list(reference.values())[:2], strict=True):
         assert play(env, task, gold) == (start, steps)
     assert loads == [[], []]  # both tasks were loaded in the background, by the early starts
-    assert engines.stats()["started"] - before == 2
+    assert engines.stats()["engines"] - before[0] == 2
+    assert engines.stats()["started"] - before[1] <= 1  # the two share a JVM (the default is 4 to one)
+    assert envs[0].engine.pid == envs[1].engine.pid
     for env in envs:
         env.close()
 
@@ -172,10 +174,10 @@ def test_runs_share_engines_one_start_per_worker(reference, tmp_path: Path) -> N
             self.replies.setdefault(key, gold_responder(gold))
             return self.replies[key](messages)
 
-    before = engines.stats()["started"]
+    before = engines.stats()["engines"]
     outcome = run_bench(load_config(tmp_path / "grid.toml"), tmp_path / "out", model=PerCellGold())
     assert not outcome.failed and outcome.episode_errors == 0 and len(outcome.runs) == 3
-    assert engines.stats()["started"] - before == 1
+    assert engines.stats()["engines"] - before == 1
     for run_dir in outcome.runs:
         line = (run_dir / "episodes.jsonl").read_text().splitlines()[0]
         record = evu.EpisodeRecord.model_validate_json(line)
@@ -185,7 +187,8 @@ def test_runs_share_engines_one_start_per_worker(reference, tmp_path: Path) -> N
 
 
 def test_cds_archive_written_once_then_used(tmp_path: Path, monkeypatch) -> None:
-    from evu_programs.envs.scienceworld.jvm import Engine, archive_file
+    from evu_programs.envs.scienceworld.jvm import archive_file
+    from evu_programs.envs.scienceworld.simulator import Engine
 
     monkeypatch.setenv("EVU_CATALOGUE_DIR", str(tmp_path))
     assert not archive_file().exists()

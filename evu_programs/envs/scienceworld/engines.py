@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import atexit
 import os
+import sys
 import threading
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -74,7 +75,7 @@ class _Engines:
         self._plan: list[LoadKey] = []
         self._pool: ThreadPoolExecutor | None = None
         self._live: set[Any] = set()
-        self.started = 0  # JVM starts in this process
+        self.made = 0  # engines started by this module (several may share one JVM start)
 
     # -- background work -------------------------------------------------------------------
     def _submit(self, item: _Pending, work) -> None:  # noqa: ANN001
@@ -90,11 +91,11 @@ class _Engines:
         self._pool.submit(run)
 
     def _start(self, heap: str | None, key: LoadKey | None = None) -> Any:
-        from evu_programs.envs.scienceworld.jvm import start_engine
+        from evu_programs.envs.scienceworld.simulator import start_engine
 
         engine = start_engine(heap)
         with self._lock:
-            self.started += 1
+            self.made += 1
             self._live.add(engine)
         return load(engine, key) if key is not None else engine
 
@@ -187,9 +188,10 @@ class _Engines:
             self._live.discard(engine)
 
     def stats(self) -> dict[str, int]:
+        jvm = sys.modules.get("evu_programs.envs.scienceworld.jvm")  # not imported: no JVM started
         with self._lock:
-            return {"started": self.started, "alive": len(self._live), "queued": len(self._queued),
-                    "spares": len(self._spares)}  # fmt: skip
+            return {"started": jvm.jvm_starts() if jvm else 0, "engines": self.made, "alive": len(self._live),
+                    "queued": len(self._queued), "spares": len(self._spares)}  # fmt: skip
 
     def shutdown(self) -> None:
         with self._lock:
@@ -241,7 +243,8 @@ def release(engine: Any) -> None:
 
 
 def stats() -> dict[str, int]:
-    """JVM starts in this process; engines alive; queued starts and spares."""
+    """JVM starts in this process ("started"), engines this module started ("engines", several
+    to a JVM), engines alive, queued starts and spares."""
     return _ENGINES.stats()
 
 

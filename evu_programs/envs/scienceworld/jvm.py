@@ -1,4 +1,5 @@
-"""Starting one ScienceWorld JVM: the command-line flags, and the class-data-sharing archive.
+"""One ScienceWorld JVM: its command-line flags, its class-data-sharing archive, and the turns
+that the engines sharing it take (`Jvm`).
 
 Of a JVM start (~2-3 s of CPU on this machine), most goes to loading and linking the
 simulator's classes when its Python interface object is first built. An application
@@ -13,21 +14,25 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from py4j.java_gateway import CallbackServerParameters, GatewayParameters, JavaGateway, launch_gateway
-from scienceworld import ScienceWorldEnv  # this module is imported only when an engine is started
 from scienceworld.constants import BASEPATH, JAR_PATH
+
+if TYPE_CHECKING:
+    from evu_programs.envs.scienceworld.simulator import Engine
 
 __all__ = [
     "ENGINE_FLAGS",
-    "Engine",
+    "Jvm",
+    "jvm_starts",
     "archive_file",
     "cache_root",
-    "start_engine",
     "cds_enabled",
     "runtime_tag",
 ]
@@ -131,87 +136,143 @@ def _finish_archive(proc, dump: Path, target: Path) -> None:  # noqa: ANN001
             _building.discard(target)
 
 
-class Engine(ScienceWorldEnv):
-    """`scienceworld.ScienceWorldEnv`, launched with our JVM flags (the package's own constructor
-    takes none). Every method of the package's wrapper works on it."""
+_starts_lock = threading.Lock()
+_starts = 0
 
-    def __init__(
-        self, heap: str | None = "384m", flags: tuple[str, ...] = ENGINE_FLAGS, cds: bool = True
-    ) -> None:
+
+def jvm_starts() -> int:
+    """ScienceWorld JVMs started by this process."""
+    return _starts
+
+
+class _Statics:
+    """Handles on the simulator's static state (reached by reflection through the gateway)."""
+
+    def __init__(self, gateway: JavaGateway) -> None:  # noqa: D107
+        jvm = gateway.jvm
+        find = jvm.java.lang.Class.forName
+        self.random = find("scala.util.Random$").getField("MODULE$").get(None)
+        self.generator = find("scala.util.Random").getDeclaredField("self")
+        self.generator.setAccessible(True)
+        self.ids = jvm.util.UniqueIdentifier
+        self.set_ids = getattr(self.ids, "count_$eq")
+        simplifier = find("main.scala.scienceworld.runtime.SimplifierProcessor$")
+        self.simplifier = simplifier.getField("MODULE$").get(None)
+        self.new_generator = jvm.java.util.Random
+
+
+class Jvm:
+    """One ScienceWorld JVM process and its gateway, shared by the engines started in it.
+
+    The simulator keeps three things in static fields that all the worlds of a JVM share: the
+    object id counter (reset by a task load, advanced by every object made, and the order in
+    which a room lists its contents), the random generator (seeded by a task load, drawn on by
+    steps: bees, plant genetics, ambiguous referents) and the simplifications in force. So the
+    engines of one JVM take turns (`turn`): one call at a time, and when the turn changes hands
+    the JVM is given the next engine's counter, its own generator and its simplifications (three
+    gateway calls; none while one engine calls alone). Each engine then sees exactly what it
+    would see in a JVM of its own."""
+
+    def __init__(self, heap: str | None = "384m", flags: tuple[str, ...] = ENGINE_FLAGS, cds: bool = True):
+        global _starts
         archive, self._dump = _archive_flags() if cds else ([], None)
-        options = ([f"-Xmx{heap}"] if heap else []) + list(flags) + archive
-        self.java_options = options
+        self.heap = heap
+        self.java_options = ([f"-Xmx{heap}"] if heap else []) + list(flags) + archive
         started = time.perf_counter()
         port, proc = launch_gateway(
-            classpath=JAR_PATH, javaopts=options, die_on_exit=True, cwd=BASEPATH, return_proc=True
+            classpath=JAR_PATH, javaopts=self.java_options, die_on_exit=True, cwd=BASEPATH, return_proc=True
         )
         launched = time.perf_counter()
-        self._gateway = JavaGateway(
+        self.gateway = JavaGateway(
             gateway_parameters=GatewayParameters(auto_field=True, port=port),
             callback_server_parameters=CallbackServerParameters(port=0, daemonize=True),
             java_process=proc,
         )
-        callback_port = self._gateway.get_callback_server().get_listening_port()
-        java_server = self._gateway.java_gateway_server
+        callback_port = self.gateway.get_callback_server().get_listening_port()
+        java_server = self.gateway.java_gateway_server
         java_server.resetCallbackClient(java_server.getCallbackClient().getAddress(), callback_port)
-        connected = time.perf_counter()
-        self.server = self._gateway.jvm.scienceworld.runtime.pythonapi.PythonInterface()
-        ready = time.perf_counter()
-        #: wall seconds of the start: JVM up to its gateway, Python connected, simulator built
-        self.start_phases = {"jvm": launched - started, "connect": connected - launched,
-                             "simulator": ready - connected}  # fmt: skip
-        self.start_seconds = ready - started
-        # the attributes the package's methods read
-        self.lastStepScore = 0
-        self.taskName = None
-        self.envStepLimit = 10**9
-        self.clear_run_histories()
-        self.goldPathGenerated = False
-        self._obj_tree_tempdir = tempfile.TemporaryDirectory()
+        #: wall seconds of the start: JVM up to its gateway, Python connected
+        self.phases = {"jvm": launched - started, "connect": time.perf_counter() - launched}
+        with _starts_lock:
+            _starts += 1
+        self._lock = threading.RLock()
+        self._holder: Engine | None = None  # the engine whose state the static fields hold
+        self._statics: _Statics | None = None
+        self._simplification: str | None = None  # in force in the JVM, when known
+        self.engines = 0  # engines started here and not closed (or about to start)
+        self._start_told = False
         self._closed = False
 
     @property
     def pid(self) -> int:
-        return self._gateway.java_process.pid
+        return self.gateway.java_process.pid
 
-    def cpu_seconds(self) -> float:
-        """CPU time the JVM has used so far (user + system, from /proc; 0 where unavailable)."""
-        try:
-            fields = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        except (OSError, ValueError, IndexError):
-            return 0.0
+    def alive(self) -> bool:
+        return not self._closed and self.gateway.java_process.poll() is None
 
-    def rss_mb(self) -> float:
-        """Resident memory of the JVM in MB (0 where unavailable)."""
-        try:
-            for line in Path(f"/proc/{self.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-        except (OSError, ValueError):
-            pass
-        return 0.0
+    @contextmanager
+    def turn(self, engine: Engine) -> Iterator[None]:
+        """Hold the JVM for one call of `engine`, with `engine`'s static state in place."""
+        with self._lock:
+            if self._holder is not engine:
+                self._hand_over(engine)
+            yield
+
+    def _hand_over(self, engine: Engine) -> None:
+        held, self._holder = self._holder, engine
+        if held is None and self._statics is None:
+            return  # the JVM's first engine: the static fields are its own as they are
+        statics = self._statics = self._statics or _Statics(self.gateway)
+        if held is not None:
+            held.saved_ids = statics.ids.count()
+            if held.generator is None:
+                held.generator = statics.generator.get(statics.random)  # the JVM's own, kept by its user
+        if engine.generator is None:
+            engine.generator = statics.new_generator()  # seeded by the engine's first task load
+        statics.generator.set(statics.random, engine.generator)
+        if engine.saved_ids is not None:
+            statics.set_ids(engine.saved_ids)
+        if engine.simplification is not None and engine.simplification != self._simplification:
+            statics.simplifier.parseSimplificationStr(engine.simplification)
+            self._simplification = engine.simplification
+
+    def first_start(self) -> bool:
+        """True once: for the engine whose start this JVM's start counts in."""
+        with self._lock:
+            told, self._start_told = self._start_told, True
+        return not told
+
+    def reserve(self) -> None:
+        """Count an engine about to be built here (so that no other start takes its room)."""
+        with self._lock:
+            self.engines += 1
+
+    def loaded(self, engine: Engine, simplification: str) -> None:
+        """`engine` loaded a task with `simplification` (now in force in the JVM)."""
+        engine.simplification = self._simplification = simplification
+
+    def release(self, engine: Engine) -> None:
+        """`engine` is closed; the JVM stops with its last engine."""
+        with self._lock:
+            if self._holder is engine:
+                self._holder = None
+            self.engines -= 1
+            last = self.engines <= 0
+        if last:
+            self.close()
 
     def close(self) -> None:
         """Stop the JVM (waiting for it when it writes the class-data archive)."""
         if self._closed:
             return
         self._closed = True
-        proc = self._gateway.java_process
+        proc = self.gateway.java_process
         try:
-            super().close()
+            self.gateway.shutdown()
+            if proc.poll() is None:  # py4j's launcher exits on a newline on its stdin
+                proc.stdin.write(b"\n")
+                proc.stdin.flush()
         except Exception:  # noqa: BLE001 - the JVM may already be gone at interpreter exit
             pass
         if self._dump is not None:
             _finish_archive(proc, *self._dump)
-
-    def __del__(self) -> None:
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001
-            pass
-
-
-def start_engine(heap: str | None = "384m") -> Engine:
-    """Start one ScienceWorld JVM with `-Xmx{heap}`, the engine flags and the CDS archive."""
-    return Engine(heap)

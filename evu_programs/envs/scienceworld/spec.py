@@ -106,7 +106,7 @@ class _Catalogue:
     def _get(self):
         if self._engine is None:
             try:
-                from evu_programs.envs.scienceworld.jvm import start_engine
+                from evu_programs.envs.scienceworld.simulator import start_engine
             except ImportError as exc:
                 raise MissingDependencyError("scienceworld is not installed; run: pip install -e .") from exc
             check_java()

@@ -1,0 +1,136 @@
+"""Several ScienceWorld engines in one JVM see exactly what each would see alone.
+
+The simulator keeps its object id counter, its random generator and its simplifications in
+static fields, which the worlds of one JVM share: the JVM hands each engine its own at its turn
+(`jvm.Jvm`). The tasks are chosen to use all three: grow-fruit has bees that move at random and
+plants that reproduce, chemistry-mix-paint makes new objects mid-episode, lifespan has animals;
+the catalogue's metadata engine loads with no simplification in between."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+pytest.importorskip("scienceworld")
+
+from evu_programs.envs.scienceworld import engines  # noqa: E402
+from evu_programs.envs.scienceworld.jvm import Jvm, jvm_starts  # noqa: E402
+from evu_programs.envs.scienceworld.simulator import Engine, scaled_heap, start_engine  # noqa: E402
+
+KEYS = (("grow-fruit", 0, "easy"), ("chemistry-mix-paint-secondary-color", 0, "easy"),
+        ("lifespan-longest-lived", 1, "easy"))  # fmt: skip
+
+
+def _play(engine: Engine, key: engines.LoadKey, gold: list[str]) -> list[tuple[str, float, bool]]:
+    engines.load(engine, key)
+    server = engine.server
+    steps = [(server.step("look around"), 0.0, False)]
+    for action in gold:
+        observation = server.step(action)
+        steps.append((observation, float(server.getScore()), bool(server.getCompleted())))
+    return steps
+
+
+@pytest.fixture(scope="module")
+def alone():
+    """Gold paths and their trajectories, played one after the other by an engine alone in its JVM."""
+    engine = Engine("256m")
+    try:
+        golds = {}
+        for key in KEYS:
+            engines.load(engine, key, gold=True)
+            golds[key] = list(engine.get_gold_action_sequence())
+        return golds, {key: _play(engine, key, golds[key]) for key in KEYS}
+    finally:
+        engine.close()
+
+
+def _concurrently(shared: list[Engine], golds) -> dict:  # noqa: ANN001
+    played: dict = {}
+    errors: list[BaseException] = []
+
+    def one(engine: Engine, key) -> None:  # noqa: ANN001
+        try:
+            played[key] = _play(engine, key, golds[key])
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=one, args=(e, k)) for e, k in zip(shared, KEYS, strict=True)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors, errors
+    return played
+
+
+def test_engines_sharing_a_jvm_play_as_they_do_alone(alone) -> None:
+    golds, reference = alone
+    assert all(len(golds[k]) > 5 for k in KEYS)
+    jvm = Jvm(scaled_heap("256m", 4))
+    shared = []
+    for _ in KEYS:
+        jvm.reserve()
+        shared.append(Engine(jvm=jvm))
+    try:
+        assert len({e.pid for e in shared}) == 1
+        odd = Engine(jvm=(jvm.reserve(), jvm)[1])  # another engine loads with no simplification
+        engines.load(odd, ("find-plant", 2, ""))
+        played = _concurrently(shared, golds)
+        odd.server.step("look around")
+        again = _concurrently(shared, golds)  # the same engines again, after each other's turns
+    finally:
+        for engine in shared + [odd]:
+            engine.close()
+    assert not jvm.alive()  # the JVM stopped with its last engine
+    for key in KEYS:
+        assert played[key] == reference[key], key
+        assert again[key] == reference[key], key
+        assert reference[key][-1][1] == 1.0 and reference[key][-1][2]  # the gold path completes
+
+
+def test_without_the_turns_the_worlds_would_differ(alone, monkeypatch) -> None:
+    """The guard above is needed: with the static state left shared, the same interleaved
+    episodes do not all play as they do alone (this test fails if they do, i.e. if the tasks
+    stopped exercising the shared state)."""
+    golds, reference = alone
+    monkeypatch.setattr(Jvm, "_hand_over", lambda self, engine: setattr(self, "_holder", engine))
+    jvm = Jvm(scaled_heap("256m", 4))
+    shared = []
+    for _ in KEYS:
+        jvm.reserve()
+        shared.append(Engine(jvm=jvm))
+    try:
+        played = _concurrently(shared, golds)
+    finally:
+        for engine in shared:
+            engine.close()
+    assert any(played[key] != reference[key] for key in KEYS)
+
+
+def test_start_engine_fills_a_jvm_then_starts_the_next(monkeypatch) -> None:
+    monkeypatch.setenv("EVU_SW_ENGINES_PER_JVM", "2")
+    before = jvm_starts()
+    made = [start_engine("256m") for _ in range(3)]
+    try:
+        assert jvm_starts() - before == 2
+        assert made[0].pid == made[1].pid != made[2].pid
+        assert made[1].start_phases["jvm"] == 0.0 and made[0].start_phases["jvm"] > 0
+        assert made[0].java_options[0] == "-Xmx512m"  # the heap of the engines it may hold
+        made[0].close()
+        assert made[1].jvm.alive()  # still serving its other engine
+        again = start_engine("256m")  # the room made[0] left is taken again
+        assert again.pid == made[1].pid and jvm_starts() - before == 2
+        made.append(again)
+    finally:
+        for engine in made:
+            engine.close()
+    assert not made[1].jvm.alive()
+
+
+def test_scaled_heap() -> None:
+    assert scaled_heap("384m", 4) == "1536m"
+    assert scaled_heap("1g", 2) == "2g"
+    assert scaled_heap(None, 4) is None
+    assert scaled_heap("384m", 1) == "384m"
