@@ -41,6 +41,13 @@ FLAG_SETS: dict[str, tuple[str, ...]] = {
         "-XX:+UnlockExperimentalVMOptions",
         "-XX:hashCode=2",
     ),
+    # the kept set since the JVMs are shared (sw_shared.py): every JIT tier
+    "cds + serial + fixed hash": (
+        CDS,
+        "-XX:+UseSerialGC",
+        "-XX:+UnlockExperimentalVMOptions",
+        "-XX:hashCode=2",
+    ),
 }
 #: (task, variation) pairs played along their gold paths; the first one is the first load
 PLAYED = [("find-plant", 0), ("use-thermometer", 3), ("chemistry-mix-paint-secondary-color", 1)]

@@ -99,7 +99,7 @@ def test_same_trajectories_through_prestarted_kept_engines(reference) -> None:
 
     assert play(env, first, gold1) == (start1, steps1)  # the engine that preloaded `first`
     assert loads == [] and steps1[-1][1] == 100
-    assert "-XX:TieredStopAtLevel=1" in env.engine.java_options
+    assert "-XX:hashCode=2" in env.engine.java_options  # our flags, not the package's
     assert play(env, second, gold2) == (start2, steps2)  # a new task: one load
     assert play(env, first, gold1) == (start1, steps1)  # the same variation again: one load
     assert [key[:2] for key, _ in loads] == [(second.name, second.variation), (first.name, first.variation)]

@@ -1,8 +1,9 @@
 """ScienceWorld engines started ahead of need, and task loads done ahead of need.
 
-`prestart(n, loads=...)` queues `n` JVM starts on starter threads (at most
+`prestart(n, loads=...)` queues `n` engine starts on starter threads (at most
 `EVU_SW_START_CONCURRENCY` at a time, default 1, so that starts do not all compete for the
-cores at once), the i-th loading the task it will first play; a start queued before the tasks
+cores at once; `simulator.start_engine` puts several engines in one JVM), the i-th loading the
+task it will first play; a start queued before the tasks
 are known takes its task from the next `prestart`. An env asks for its engine with `take()` at
 its first reset: it gets a queued start (preferring one that loaded its task; waiting for it
 if it is still starting), else it starts one itself.

@@ -37,16 +37,17 @@ __all__ = [
     "runtime_tag",
 ]
 
-#: Flags for a server that lives for one process, measured in benchmarks/perf/sw_engine.py:
-#: the C1 compiler only and the serial collector cut a start's CPU and memory (the C2
-#: compiler and parallel collector threads do not pay back in a short life on few cores).
-#: One identity hash for every object (`hashCode=2`) makes the engine list the members of a set
-#: (the objects in a room, in a container) in insertion order: with the JVM's default hashes
-#: the order changes from one task load to the next, so an engine that had loaded other tasks
-#: before, e.g. one kept from an earlier run, showed the same state in another order (another
-#: prompt, a cache miss). It costs ~30% more CPU per task load and ~10% per step here.
+#: Flags for a server that lives for one process, measured in benchmarks/perf/sw_engine.py and
+#: sw_shared.py. The serial collector cuts a start's CPU and memory (parallel collector threads do
+#: not pay back on few cores). The JIT keeps its default tiers: the C1-only compiler
+#: (`-XX:TieredStopAtLevel=1`) starts a JVM with ~0.5 CPU-s less, but steps and task loads under
+#: the full compiler take half the time once warm, which a JVM shared by several engines reaches
+#: within its first episodes. One identity hash for every object (`hashCode=2`) makes the engine
+#: list the members of a set (the objects in a room, in a container) in insertion order: with the
+#: JVM's default hashes the order changes from one task load to the next, so an engine that had
+#: loaded other tasks before, e.g. one kept from an earlier run, showed the same state in another
+#: order (another prompt, a cache miss). It costs ~30% more CPU per task load and ~10% per step.
 ENGINE_FLAGS: tuple[str, ...] = (
-    "-XX:TieredStopAtLevel=1",
     "-XX:+UseSerialGC",
     "-XX:+UnlockExperimentalVMOptions",
     "-XX:hashCode=2",
