@@ -21,9 +21,10 @@ INVALID_MARKERS = ("No known action matches that input", "Ambiguous request", "N
 
 
 class ScienceWorldTextEnv:
-    """One ScienceWorld JVM. Success = the task completed with score 100.
+    """One ScienceWorld engine (a simulator, in a JVM it may share: `simulator.py`). Success =
+    the task completed with score 100.
 
-    The JVM is bound at first use (`engine`), from the background starts of
+    The engine is bound at first use (`engine`), from the background starts of
     `evu_programs.envs.scienceworld.engines` when there are any. A reset loads the task once
     (the package's `reset()` would load a second time), and not at all when the engine holds
     the task freshly loaded and not yet played, or when a spare engine does (then the env
@@ -98,7 +99,7 @@ class ScienceWorldTextEnv:
         return list(self.engine.get_gold_action_sequence())
 
     def close(self) -> None:
-        """Stop the JVM (idempotent)."""
+        """Close the engine, and its JVM with its last engine (idempotent)."""
         engine, self._engine, self._fresh = self._engine, None, None
         if engine is not None:
             try:

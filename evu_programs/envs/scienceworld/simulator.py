@@ -1,7 +1,7 @@
 """One ScienceWorld simulator (`Engine`), in a JVM of its own or in one it shares.
 
-A JVM start costs ~1.1 CPU-s and ~200 MB with our flags, a simulator in a running JVM ~0.13 s
-(measured in `benchmarks/perf/sw_engine.py`): `start_engine` puts up to `engines_per_jvm()`
+A JVM start costs ~1.6 CPU-s and ~200 MB with our flags, a simulator in a running JVM ~0.13 s
+(measured in `benchmarks/perf/sw_engine.py` and `sw_shared.py`): `start_engine` puts up to `engines_per_jvm()`
 engines in one JVM, which serves them one call at a time with each one's static state in place
 (`jvm.Jvm`), so that each sees what it would see alone."""
 
@@ -129,6 +129,11 @@ class Engine(ScienceWorldEnv):
         if self._closed:
             return
         self._closed = True
+        try:
+            if self.jvm.alive() and self.jvm.engines > 1:  # its world is freed in a JVM that stays
+                self.jvm.gateway.detach(self.server._interface)
+        except Exception:  # noqa: BLE001 - the JVM may be going away
+            pass
         self.jvm.release(self)
 
     def __del__(self) -> None:
