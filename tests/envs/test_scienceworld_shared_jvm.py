@@ -4,7 +4,7 @@ The simulator keeps its object id counter, its random generator and its simplifi
 static fields, which the worlds of one JVM share: the JVM hands each engine its own at its turn
 (`jvm.Jvm`). The tasks are chosen to use all three: grow-fruit has bees that move at random and
 plants that reproduce, chemistry-mix-paint makes new objects mid-episode, lifespan has animals;
-the catalogue's metadata engine loads with no simplification in between."""
+find-plant is played with no simplification (closed doors) beside the others' "easy"."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from evu_programs.envs.scienceworld.jvm import Jvm, jvm_starts  # noqa: E402
 from evu_programs.envs.scienceworld.simulator import Engine, scaled_heap, start_engine  # noqa: E402
 
 KEYS = (("grow-fruit", 0, "easy"), ("chemistry-mix-paint-secondary-color", 0, "easy"),
-        ("lifespan-longest-lived", 1, "easy"))  # fmt: skip
+        ("lifespan-longest-lived", 1, "easy"), ("find-plant", 2, ""))  # fmt: skip
 
 
 def _play(engine: Engine, key: engines.LoadKey, gold: list[str]) -> list[tuple[str, float, bool]]:
@@ -65,23 +65,26 @@ def _concurrently(shared: list[Engine], golds) -> dict:  # noqa: ANN001
     return played
 
 
+def _one_jvm(n: int) -> tuple[Jvm, list[Engine]]:
+    """A JVM and `n` engines in it."""
+    jvm = Jvm(scaled_heap("256m", 4))
+    shared = []
+    for _ in range(n):
+        jvm.reserve()
+        shared.append(Engine(jvm=jvm))
+    return jvm, shared
+
+
 def test_engines_sharing_a_jvm_play_as_they_do_alone(alone) -> None:
     golds, reference = alone
     assert all(len(golds[k]) > 5 for k in KEYS)
-    jvm = Jvm(scaled_heap("256m", 4))
-    shared = []
-    for _ in KEYS:
-        jvm.reserve()
-        shared.append(Engine(jvm=jvm))
+    jvm, shared = _one_jvm(len(KEYS))
     try:
         assert len({e.pid for e in shared}) == 1
-        odd = Engine(jvm=(jvm.reserve(), jvm)[1])  # another engine loads with no simplification
-        engines.load(odd, ("find-plant", 2, ""))
         played = _concurrently(shared, golds)
-        odd.server.step("look around")
         again = _concurrently(shared, golds)  # the same engines again, after each other's turns
     finally:
-        for engine in shared + [odd]:
+        for engine in shared:
             engine.close()
     assert not jvm.alive()  # the JVM stopped with its last engine
     for key in KEYS:
@@ -90,17 +93,32 @@ def test_engines_sharing_a_jvm_play_as_they_do_alone(alone) -> None:
         assert reference[key][-1][1] == 1.0 and reference[key][-1][2]  # the gold path completes
 
 
+def test_a_load_in_another_engine_leaves_this_engines_id_counter() -> None:
+    """Objects made mid-episode (a mixed paint) take the next id, and a room lists its contents
+    in id order: another engine's load, which resets the JVM's counter, must not move ours."""
+    jvm, (first, second) = _one_jvm(2)
+    counter = jvm.gateway.jvm.util.UniqueIdentifier
+    try:
+        engines.load(first, KEYS[1])
+        with jvm.turn(first):
+            mine = counter.count()
+        engines.load(second, KEYS[3])
+        with jvm.turn(second):
+            assert counter.count() != mine  # the counter is the JVM's, reset and advanced by that load
+        with jvm.turn(first):
+            assert counter.count() == mine
+    finally:
+        first.close()
+        second.close()
+
+
 def test_without_the_turns_the_worlds_would_differ(alone, monkeypatch) -> None:
     """The guard above is needed: with the static state left shared, the same interleaved
     episodes do not all play as they do alone (this test fails if they do, i.e. if the tasks
     stopped exercising the shared state)."""
     golds, reference = alone
     monkeypatch.setattr(Jvm, "_hand_over", lambda self, engine: setattr(self, "_holder", engine))
-    jvm = Jvm(scaled_heap("256m", 4))
-    shared = []
-    for _ in KEYS:
-        jvm.reserve()
-        shared.append(Engine(jvm=jvm))
+    _, shared = _one_jvm(len(KEYS))
     try:
         played = _concurrently(shared, golds)
     finally:
