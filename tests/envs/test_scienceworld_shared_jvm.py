@@ -152,3 +152,26 @@ def test_scaled_heap() -> None:
     assert scaled_heap("1g", 2) == "2g"
     assert scaled_heap(None, 4) is None
     assert scaled_heap("384m", 1) == "384m"
+
+
+def test_an_env_whose_jvm_died_with_another_engine_takes_a_new_one(monkeypatch) -> None:
+    import os
+    import signal
+
+    from evu_programs.envs.scienceworld import SPEC, simulator
+
+    monkeypatch.setenv("EVU_SW_ENGINES_PER_JVM", "2")
+    monkeypatch.setattr(simulator, "_jvms", [])  # this test's JVMs only
+    task = next(t for t in SPEC.tasks("unseen") if t.name == "find-plant")
+    first, second = SPEC.make_env(), SPEC.make_env()
+    try:
+        expected = first.reset(task).observation
+        second.reset(task)
+        assert first.engine.pid == second.engine.pid
+        os.kill(first.engine.pid, signal.SIGKILL)  # e.g. the other engine's episode crashed it
+        first.engine.jvm.gateway.java_process.wait(10)
+        assert second.reset(task).observation == expected  # a new engine, not a failed episode
+        assert second.step("look around").valid
+    finally:
+        first.close()
+        second.close()

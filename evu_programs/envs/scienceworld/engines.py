@@ -160,9 +160,13 @@ class _Engines:
                 self._queued.remove(item)
         if item is not None:
             try:
-                return item.future.result(), item.key
+                engine = item.future.result()
             except Exception:  # noqa: BLE001 - a failed background start: try once more, here
                 pass
+            else:
+                if engine.jvm.alive():
+                    return engine, item.key
+                release(engine)  # its JVM died while it waited (with another engine it served)
         return self._start(heap), None
 
     def reached(self, key: LoadKey) -> None:
@@ -179,6 +183,9 @@ class _Engines:
         try:
             fresh = spare.future.result()
         except Exception:  # noqa: BLE001 - the spare died: the env loads on its own engine
+            return None
+        if not fresh.jvm.alive():
+            release(fresh)
             return None
         with self._lock:
             self._spare_up(heap, engine)

@@ -54,6 +54,10 @@ class ScienceWorldTextEnv:
     def reset(self, task: Task) -> EpisodeStart:
         key = self._key(task)
         engines.reached(key)
+        if self._engine is not None and not self._engine.jvm.alive():
+            # its JVM died, e.g. with another engine it served: this env takes a new engine
+            engine, self._engine, self._fresh = self._engine, None, None
+            engines.release(engine)
         if self._engine is None:
             self._engine, self._fresh = engines.take(self.jvm_heap, key)
         if self._fresh != key:
