@@ -19,7 +19,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from py4j.java_gateway import CallbackServerParameters, GatewayParameters, JavaGateway, launch_gateway
 from scienceworld.constants import BASEPATH, JAR_PATH
@@ -147,19 +147,27 @@ def jvm_starts() -> int:
 
 
 class _Statics:
-    """Handles on the simulator's static state (reached by reflection through the gateway)."""
+    """Handles on the simulator's static state, reached by reflection through the gateway: the
+    id counter, and the objects behind two module fields that each engine gets its own of (the
+    random generator under `scala.util.Random`, the list of simplifications in force)."""
 
     def __init__(self, gateway: JavaGateway) -> None:  # noqa: D107
         jvm = gateway.jvm
         find = jvm.java.lang.Class.forName
-        self.random = find("scala.util.Random$").getField("MODULE$").get(None)
-        self.generator = find("scala.util.Random").getDeclaredField("self")
-        self.generator.setAccessible(True)
+
+        def slot(module: str, declared_in: str, name: str, make: Any) -> tuple[Any, Any, Any]:
+            field = find(declared_in).getDeclaredField(name)
+            field.setAccessible(True)
+            return find(module).getField("MODULE$").get(None), field, make
+
+        simplifier = "main.scala.scienceworld.runtime.SimplifierProcessor$"
+        buffer = jvm.scala.collection.mutable.ArrayBuffer
+        self.slots = {
+            "generator": slot("scala.util.Random$", "scala.util.Random", "self", jvm.java.util.Random),
+            "simplifications": slot(simplifier, simplifier, "simplifications", buffer),
+        }
         self.ids = jvm.util.UniqueIdentifier
         self.set_ids = getattr(self.ids, "count_$eq")
-        simplifier = find("main.scala.scienceworld.runtime.SimplifierProcessor$")
-        self.simplifier = simplifier.getField("MODULE$").get(None)
-        self.new_generator = jvm.java.util.Random
 
 
 class Jvm:
@@ -170,9 +178,9 @@ class Jvm:
     which a room lists its contents), the random generator (seeded by a task load, drawn on by
     steps: bees, plant genetics, ambiguous referents) and the simplifications in force. So the
     engines of one JVM take turns (`turn`): one call at a time, and when the turn changes hands
-    the JVM is given the next engine's counter, its own generator and its simplifications (three
-    gateway calls; none while one engine calls alone). Each engine then sees exactly what it
-    would see in a JVM of its own."""
+    the JVM is given the next engine's counter, its own generator and its own list of
+    simplifications (four gateway calls; none while one engine calls alone). Each engine then
+    sees exactly what it would see in a JVM of its own."""
 
     def __init__(self, heap: str | None = "384m", flags: tuple[str, ...] = ENGINE_FLAGS, cds: bool = True):
         global _starts
@@ -199,7 +207,6 @@ class Jvm:
         self._lock = threading.RLock()
         self._holder: Engine | None = None  # the engine whose state the static fields hold
         self._statics: _Statics | None = None
-        self._simplification: str | None = None  # in force in the JVM, when known
         self.engines = 0  # engines started here and not closed (or about to start)
         self._start_told = False
         self._closed = False
@@ -226,16 +233,15 @@ class Jvm:
         statics = self._statics = self._statics or _Statics(self.gateway)
         if held is not None:
             held.saved_ids = statics.ids.count()
-            if held.generator is None:
-                held.generator = statics.generator.get(statics.random)  # the JVM's own, kept by its user
-        if engine.generator is None:
-            engine.generator = statics.new_generator()  # seeded by the engine's first task load
-        statics.generator.set(statics.random, engine.generator)
+            for name, (module, field, _) in statics.slots.items():
+                if name not in held.own:  # the JVM's own objects stay with the engine that used them
+                    held.own[name] = field.get(module)
+        for name, (module, field, make) in statics.slots.items():
+            if name not in engine.own:  # fresh: seeded, or filled, by the engine's first task load
+                engine.own[name] = make()
+            field.set(module, engine.own[name])
         if engine.saved_ids is not None:
             statics.set_ids(engine.saved_ids)
-        if engine.simplification is not None and engine.simplification != self._simplification:
-            statics.simplifier.parseSimplificationStr(engine.simplification)
-            self._simplification = engine.simplification
 
     def first_start(self) -> bool:
         """True once: for the engine whose start this JVM's start counts in."""
@@ -247,10 +253,6 @@ class Jvm:
         """Count an engine about to be built here (so that no other start takes its room)."""
         with self._lock:
             self.engines += 1
-
-    def loaded(self, engine: Engine, simplification: str) -> None:
-        """`engine` loaded a task with `simplification` (now in force in the JVM)."""
-        engine.simplification = self._simplification = simplification
 
     def release(self, engine: Engine) -> None:
         """`engine` is closed; the JVM stops with its last engine."""

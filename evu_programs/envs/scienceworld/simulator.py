@@ -49,10 +49,7 @@ class _Turns:
 
         def call(*args: Any) -> Any:
             with engine.jvm.turn(engine):
-                result = member(*args)
-                if name == "load":
-                    engine.jvm.loaded(engine, str(args[2]) if len(args) > 2 else "")
-                return result
+                return member(*args)
 
         return call
 
@@ -77,8 +74,7 @@ class Engine(ScienceWorldEnv):
         self.java_options = jvm.java_options
         #: this engine's static state while another engine of its JVM holds the turn
         self.saved_ids: int | None = None
-        self.generator: Any = None
-        self.simplification: str | None = None
+        self.own: dict[str, Any] = {}  # its objects behind the simulator's module fields
         self._closed = False
         started = time.perf_counter()
         try:
