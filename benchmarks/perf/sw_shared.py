@@ -63,7 +63,6 @@ def row(per_jvm: int, c1_only: bool, args: argparse.Namespace) -> list:
             if i % per_jvm == 0:
                 jvms.append(Jvm(scaled_heap("384m", per_jvm), flags))
             jvm = jvms[-1]
-            jvm.reserve()
         engine = Engine(jvm=jvm)
         with lock:
             engines.append(engine)
@@ -76,8 +75,9 @@ def row(per_jvm: int, c1_only: bool, args: argparse.Namespace) -> list:
     for thread in threads:
         thread.join()
     wall = time.perf_counter() - began
-    cpu = sum(e.cpu_seconds() for e in {e.pid: e for e in engines}.values())
-    rss = sum(e.rss_mb() for e in {e.pid: e for e in engines}.values())
+    one_per_jvm = {e.pid: e for e in engines}.values()
+    cpu = sum(e.cpu_seconds() for e in one_per_jvm)
+    rss = sum(e.rss_mb() for e in one_per_jvm)
     for engine in engines:
         engine.close()
     ideal = args.episodes * len(ACTIONS) * args.think

@@ -70,7 +70,6 @@ def _one_jvm(n: int) -> tuple[Jvm, list[Engine]]:
     jvm = Jvm(scaled_heap("256m", 4))
     shared = []
     for _ in range(n):
-        jvm.reserve()
         shared.append(Engine(jvm=jvm))
     return jvm, shared
 

@@ -207,8 +207,7 @@ class Jvm:
         self._lock = threading.RLock()
         self._holder: Engine | None = None  # the engine whose state the static fields hold
         self._statics: _Statics | None = None
-        self.engines = 0  # engines started here and not closed (or about to start)
-        self._start_told = False
+        self.engines = 0  # engines started here and not closed (or being built)
         self._closed = False
 
     @property
@@ -243,16 +242,12 @@ class Jvm:
         if engine.saved_ids is not None:
             statics.set_ids(engine.saved_ids)
 
-    def first_start(self) -> bool:
-        """True once: for the engine whose start this JVM's start counts in."""
-        with self._lock:
-            told, self._start_told = self._start_told, True
-        return not told
-
-    def reserve(self) -> None:
-        """Count an engine about to be built here (so that no other start takes its room)."""
+    def reserve(self) -> int:
+        """Count an engine about to be built here; returns the count (1: the JVM's first engine,
+        since a JVM stops with its last)."""
         with self._lock:
             self.engines += 1
+            return self.engines
 
     def release(self, engine: Engine) -> None:
         """`engine` is closed; the JVM stops with its last engine."""

@@ -1,9 +1,9 @@
 """One ScienceWorld simulator (`Engine`), in a JVM of its own or in one it shares.
 
 A JVM start costs ~1.6 CPU-s and ~200 MB with our flags, a simulator in a running JVM ~0.13 s
-(measured in `benchmarks/perf/sw_engine.py` and `sw_shared.py`): `start_engine` puts up to `engines_per_jvm()`
-engines in one JVM, which serves them one call at a time with each one's static state in place
-(`jvm.Jvm`), so that each sees what it would see alone."""
+(measured in `benchmarks/perf/sw_engine.py` and `sw_shared.py`): `start_engine` puts up to
+`engines_per_jvm()` engines in one JVM, which serves them one call at a time with each one's
+static state in place (`jvm.Jvm`), so that each sees what it would see alone."""
 
 from __future__ import annotations
 
@@ -51,6 +51,7 @@ class _Turns:
             with engine.jvm.turn(engine):
                 return member(*args)
 
+        setattr(self, name, call)  # made once per method: steps find it without py4j's lookup
         return call
 
 
@@ -66,10 +67,8 @@ class Engine(ScienceWorldEnv):
         cds: bool = True,
         jvm: Jvm | None = None,
     ) -> None:
-        if jvm is None:
-            jvm = Jvm(heap, flags, cds)
-            jvm.reserve()
-        own = jvm.first_start()
+        jvm = jvm if jvm is not None else Jvm(heap, flags, cds)
+        own = jvm.reserve() == 1  # this engine's start includes the JVM's
         self.jvm, self._gateway = jvm, jvm.gateway
         self.java_options = jvm.java_options
         #: this engine's static state while another engine of its JVM holds the turn
@@ -148,12 +147,11 @@ def start_engine(heap: str | None = "384m") -> Engine:
     room (`engines_per_jvm()`), else in a new one (the engine flags, the CDS archive, the heap
     times the engines it may serve)."""
     per = engines_per_jvm()
-    with _jvms_lock:  # a start waits for a JVM being started, then joins it
+    with _jvms_lock:  # starts go one at a time (a JVM builds its simulators one at a time anyway)
         _jvms[:] = [(h, j) for h, j in _jvms if j.alive()]
         jvm = next((j for h, j in _jvms if h == heap and j.engines < per), None)  # the oldest with room
         if jvm is None:
             jvm = Jvm(scaled_heap(heap, per))
             if per > 1:
                 _jvms.append((heap, jvm))
-        jvm.reserve()  # the room is taken before the simulator is built
-    return Engine(heap, jvm=jvm)
+        return Engine(heap, jvm=jvm)
