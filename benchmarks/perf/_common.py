@@ -24,7 +24,7 @@ if TYPE_CHECKING:  # DSPy is imported by what uses it: a benchmark may start eng
     import dspy
 
 __all__ = ["ROOT", "mock_lm", "stopwatch", "median", "slope", "print_table", "sw_available", "EnvTimer",
-           "TimedSpec", "fresh_envs", "prestart", "engine_starts", "load_note"]  # fmt: skip
+           "TimedSpec", "fresh_envs", "prestart", "engine_starts", "load_note", "fluid_makespan"]  # fmt: skip
 
 
 def mock_lm(api_base: str, cache: bool = False, engine: str = "auto") -> dspy.BaseLM:
@@ -118,6 +118,18 @@ def engine_starts() -> int | None:
     return engines.stats()["started"]
 
 
+def fluid_makespan(ready: Sequence[float], work: float) -> float:
+    """The shortest wall time in which workers that become free at `ready` (seconds) can finish
+    `work` worker-seconds split with no overhead at all: the T where sum(max(0, T - r)) = work.
+    A lower bound for any real schedule (episodes do not split)."""
+    ready = sorted(ready)
+    for k in range(len(ready), 0, -1):  # the first k workers take part, the rest come too late
+        end = (sum(ready[:k]) + work) / k
+        if end >= ready[k - 1]:
+            return end
+    return ready[0] + work
+
+
 def load_note() -> str:
     """The machine's load, to print beside figures measured on shared cores."""
     one, five, _ = os.getloadavg()
@@ -133,6 +145,8 @@ class EnvTimer:
         self.seconds = dict.fromkeys(self.KINDS, 0.0)
         self.counts = dict.fromkeys(self.KINDS, 0)
         self.samples: dict[str, list[float]] = {k: [] for k in self.KINDS}
+        #: when each worker thread's first reset returned (`time.perf_counter()`): its first observation
+        self.first_observation: dict[str, float] = {}
         self._lock = threading.Lock()
 
     def add(self, kind: str, seconds: float) -> None:
@@ -146,7 +160,11 @@ class EnvTimer:
         try:
             return fn(*args)
         finally:
-            self.add(kind, time.perf_counter() - start)
+            end = time.perf_counter()
+            self.add(kind, end - start)
+            if kind == "reset":
+                with self._lock:
+                    self.first_observation.setdefault(threading.current_thread().name, end)
 
     @property
     def total(self) -> float:

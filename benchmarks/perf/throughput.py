@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import _common  # noqa: F401 - sets paths and the LiteLLM env before dspy is imported
@@ -18,6 +19,7 @@ from _common import (
     EnvTimer,
     TimedSpec,
     engine_starts,
+    fluid_makespan,
     fresh_envs,
     load_note,
     mock_lm,
@@ -44,6 +46,7 @@ def measure(variant: str, spec, tasks, workers: int, lm, latency: float, out: Pa
     timed = TimedSpec(spec, timer)
     run = evu.run  # the runner is imported before the clock starts
     starts = engine_starts()
+    origin = time.perf_counter()
     with stopwatch() as elapsed:
         if early:
             prestart(timed, workers, tasks, **kw.get("env_options", {}))
@@ -57,8 +60,12 @@ def measure(variant: str, spec, tasks, workers: int, lm, latency: float, out: Pa
     busy = sum(r.wall_time_s for r in result.records) / (workers * wall)  # < 1: idle workers (tail)
     per_call_ms = 1000 * sum(r.lm_latency_s for r in result.records) / calls  # as the LM call sees it
     fixed = (timer.seconds["start"] + timer.seconds["reset"]) / workers  # env start + task loads, per worker
+    ready = [t - origin for t in timer.first_observation.values()]
+    ready += [wall] * (workers - len(ready))  # a worker that played nothing came too late to help
+    ceiling = ideal / fluid_makespan(ready, calls * latency)
     return [workers, len(tasks), calls, wall, ideal, ideal / wall, max(ideal, longest) / wall, fixed,
-            ideal / (wall - fixed), busy, per_call_ms, jvms, errors]  # fmt: skip
+            ideal / (wall - fixed), sum(ready) / workers, ceiling, busy, per_call_ms, jvms,
+            errors]  # fmt: skip
 
 
 def main() -> None:
@@ -72,7 +79,8 @@ def main() -> None:
     parser.add_argument("--light-workers", default="1,4,16", help="light env worker counts ('' to skip)")
     args = parser.parse_args()
     header = ["workers", "episodes", "LM calls", "wall s", "ideal s", "ideal/wall", "bound/wall",
-              "env fixed s", "ideal/(wall-fixed)", "busy", "ms/call", "JVM starts", "errors"]  # fmt: skip
+              "env fixed s", "ideal/(wall-fixed)", "1st obs s", "ceiling", "busy", "ms/call", "JVM starts",
+              "errors"]  # fmt: skip
     print(load_note())
     with MockServer(latency=args.latency, process=True, max_seconds=1800) as server, \
             tempfile.TemporaryDirectory() as tmp:  # fmt: skip
@@ -114,8 +122,11 @@ def main() -> None:
         "\nideal = LM calls x latency / workers;"
         " bound = max(ideal, longest episode's calls x latency);"
         "\nenv fixed = env starts (JVMs) + resets (task loads) per worker, which overlapping LM calls"
-        " cannot hide;\nbusy = time workers spent in episodes / (workers x wall); ms/call = LM call time"
-        " as DSPy sees it"
+        " cannot hide;\n1st obs = when a worker's first reset returned, mean over workers; ceiling ="
+        " ideal / the shortest wall\nany schedule could reach from those first observations with no"
+        " cost after them (LM time split freely\nover the workers as each comes): what starts and first"
+        " loads alone leave reachable;\nbusy = time workers spent in episodes / (workers x wall);"
+        " ms/call = LM call time as DSPy sees it"
     )
 
 
