@@ -76,13 +76,13 @@ def print_table(title: str, header: Sequence[str], rows: Sequence[Sequence[Any]]
 
 def sw_available() -> bool:
     """ScienceWorld and a Java runtime are installed."""
-    import shutil
-
     try:
         import scienceworld  # noqa: F401
     except ImportError:
         return False
-    return shutil.which("java") is not None
+    from evu_programs.envs.scienceworld.java import java_binary
+
+    return java_binary() is not None
 
 
 def fresh_envs() -> None:

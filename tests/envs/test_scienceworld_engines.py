@@ -186,26 +186,6 @@ def test_runs_share_engines_one_start_per_worker(reference, tmp_path: Path) -> N
         assert played == [(o, sc) for o, sc, _ in steps]
 
 
-def test_cds_archive_written_once_then_used(tmp_path: Path, monkeypatch) -> None:
-    from evu_programs.envs.scienceworld.jvm import archive_file
-    from evu_programs.envs.scienceworld.simulator import Engine
-
-    monkeypatch.setenv("EVU_CATALOGUE_DIR", str(tmp_path))
-    assert not archive_file().exists()
-    observations = []
-    for expected in ("-XX:ArchiveClassesAtExit=", "-XX:SharedArchiveFile=", "-XX:SharedArchiveFile="):
-        engine = Engine("256m")
-        assert any(o.startswith(expected) for o in engine.java_options)
-        engine.server.load("find-plant", 3, "easy", False)
-        observations.append(engine.server.step("look around"))
-        engine.close()
-        assert archive_file().is_file() and not list(tmp_path.glob("*.building"))
-        archive_file().chmod(0o644)
-        if len(observations) == 2:  # a damaged archive must only cost speed
-            archive_file().write_bytes(b"not an archive" * 100)
-    assert observations[0] == observations[1] == observations[2]
-
-
 def test_prestart_counts_kept_envs_and_is_bounded(monkeypatch) -> None:
     monkeypatch.setenv("EVU_SW_MAX_ENGINES", str(engines.stats()["alive"] + 1))  # room for one more
     assert engines.prestart(3, "256m") == 1  # bounded

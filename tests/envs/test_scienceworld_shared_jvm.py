@@ -9,6 +9,7 @@ find-plant is played with no simplification (closed doors) beside the others' "e
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
@@ -111,6 +112,41 @@ def test_a_load_in_another_engine_leaves_this_engines_id_counter() -> None:
         second.close()
 
 
+def test_an_envs_call_goes_before_background_work_at_the_turn() -> None:
+    """A starter that builds engine after engine must not keep an env from its first
+    observation: when the turn is released, a waiting env call goes before waiting background
+    work, whatever the order they came in."""
+    from evu_programs.envs.scienceworld.jvm import _TurnLock, background
+
+    lock, order = _TurnLock(), []
+    holding, queued = threading.Event(), threading.Event()
+
+    def starter(name: str, hold: bool) -> None:
+        with background(), lock:
+            order.append(name)
+            if hold:
+                holding.set()
+                queued.wait(5)
+
+    def env_call() -> None:
+        with lock:
+            order.append("env")
+
+    first = threading.Thread(target=starter, args=("build 1", True))
+    first.start()
+    holding.wait(5)
+    later = [threading.Thread(target=starter, args=("build 2", False)), threading.Thread(target=env_call)]
+    for thread in later:  # the second build asks first
+        thread.start()
+        time.sleep(0.05)
+    queued.set()
+    for thread in [first, *later]:
+        thread.join(5)
+    assert order == ["build 1", "env", "build 2"]
+    with lock, lock:  # reentrant for one thread
+        pass
+
+
 def test_without_the_turns_the_worlds_would_differ(alone, monkeypatch) -> None:
     """The guard above is needed: with the static state left shared, the same interleaved
     episodes do not all play as they do alone (this test fails if they do, i.e. if the tasks
@@ -174,3 +210,22 @@ def test_an_env_whose_jvm_died_with_another_engine_takes_a_new_one(monkeypatch) 
     finally:
         first.close()
         second.close()
+
+
+def test_java_17_and_25_play_the_same_trajectories(alone, monkeypatch) -> None:
+    """Engines run on the bundled Java 25 by default (`java.java_binary`); the runtime on PATH
+    (Java 17 here) plays every gold path to the same observations, scores and ends."""
+    import shutil
+
+    from evu_programs.envs.scienceworld.java import java_binary, java_major
+
+    golds, reference = alone
+    system = shutil.which("java")
+    assert system is not None and java_major(system) < java_major(java_binary())
+    monkeypatch.setenv("EVU_JAVA", system)
+    engine = Engine("256m")
+    try:
+        assert java_major(java_binary()) == java_major(system)
+        assert {key: _play(engine, key, golds[key]) for key in KEYS} == reference
+    finally:
+        engine.close()

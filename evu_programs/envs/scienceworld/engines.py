@@ -81,9 +81,13 @@ class _Engines:
     # -- background work -------------------------------------------------------------------
     def _submit(self, item: _Pending, work) -> None:  # noqa: ANN001
         def run() -> None:
+            from evu_programs.envs.scienceworld.jvm import background
+
             if item.future.set_running_or_notify_cancel():
                 try:
-                    item.future.set_result(work())
+                    with background():  # an env's own calls go first at the JVM's turn
+                        result = work()
+                    item.future.set_result(result)
                 except BaseException as exc:  # noqa: BLE001 - handed to whoever waits for it
                     item.future.set_exception(exc)
 

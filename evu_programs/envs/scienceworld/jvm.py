@@ -1,19 +1,24 @@
-"""One ScienceWorld JVM: its command-line flags, its class-data-sharing archive, and the turns
-that the engines sharing it take (`Jvm`).
+"""One ScienceWorld JVM: its command-line flags, its class cache, and the turns that the
+engines sharing it take (`Jvm`).
 
-Of a JVM start (~2-3 s of CPU on this machine), most goes to loading and linking the
-simulator's classes when its Python interface object is first built. An application
-class-data-sharing (AppCDS) archive holds those classes pre-parsed: it is written once per
-ScienceWorld jar and Java runtime into the cache directory by the first engine a process
-starts (`-XX:ArchiveClassesAtExit`, dumped when that JVM exits), and every later JVM maps it
-(`-XX:SharedArchiveFile`). A missing or stale archive only costs speed: the JVM checks it and
-falls back to loading classes from the jar. `EVU_SW_CDS=0` turns the archive off."""
+Of a JVM start, most goes to loading, linking and first running the simulator's classes when
+its Python interface object is first built and its first task loaded. The JVM's own cache of
+that work is written once per ScienceWorld jar and Java runtime into the cache directory by the
+first engine a process starts, and every later JVM maps it:
+- on Java 25 and later (`java.AOT_MIN_MAJOR`), the ahead-of-time cache: the first JVM records
+  its run (`-XX:AOTMode=record`), and when it exits one `-XX:AOTMode=create` run turns the
+  record into the cache (classes loaded and linked, and the method profiles of the recorded
+  run, so the JIT starts warm); later JVMs use it with `-XX:AOTCache`;
+- on older runtimes, an application class-data-sharing archive (`-XX:ArchiveClassesAtExit`,
+  dumped when that JVM exits; used with `-XX:SharedArchiveFile`).
+A missing or stale cache only costs speed: the JVM checks it and falls back to loading classes
+from the jar. `EVU_SW_CDS=0` turns either off."""
 
 from __future__ import annotations
 
 import hashlib
 import os
-import shutil
+import subprocess
 import threading
 import time
 from collections.abc import Iterator
@@ -21,8 +26,16 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from py4j.java_gateway import CallbackServerParameters, GatewayParameters, JavaGateway, launch_gateway
+from py4j.java_gateway import (
+    CallbackServerParameters,
+    GatewayParameters,
+    JavaGateway,
+    find_jar_path,
+    launch_gateway,
+)
 from scienceworld.constants import BASEPATH, JAR_PATH
+
+from evu_programs.envs.scienceworld.java import AOT_MIN_MAJOR, java_binary, java_major
 
 if TYPE_CHECKING:
     from evu_programs.envs.scienceworld.simulator import Engine
@@ -30,8 +43,10 @@ if TYPE_CHECKING:
 __all__ = [
     "ENGINE_FLAGS",
     "Jvm",
+    "background",
     "jvm_starts",
     "archive_file",
+    "archive_kind",
     "cache_root",
     "cds_enabled",
     "runtime_tag",
@@ -67,12 +82,19 @@ def cds_enabled() -> bool:
     return os.environ.get("EVU_SW_CDS", "1").strip().lower() not in {"0", "false", "no", "off"}
 
 
+def _java() -> str:
+    java = java_binary()
+    if java is None:  # the spec's check_java says how to install one before any engine starts
+        raise FileNotFoundError("no Java runtime for ScienceWorld (set EVU_JAVA or install one)")
+    return java
+
+
 def runtime_tag() -> str:
-    """Names the jar and the Java runtime an archive was written for (an archive of another
+    """Names the jar and the Java runtime a cache was written for (a cache of another
     runtime or jar would be refused by the JVM, so it gets another file name)."""
     from importlib.metadata import version
 
-    java = os.path.realpath(shutil.which("java") or "java")
+    java = os.path.realpath(_java())
     jar = os.stat(JAR_PATH)
     try:
         java_mtime = os.stat(java).st_mtime_ns
@@ -82,14 +104,26 @@ def runtime_tag() -> str:
     return f"{version('scienceworld')}-{digest[:10]}"
 
 
+def archive_kind() -> str:
+    """ "aot" (Java 25+: the ahead-of-time cache) or "cds" (a class-data-sharing archive)."""
+    return "aot" if java_major(_java()) >= AOT_MIN_MAJOR else "cds"
+
+
 def archive_file() -> Path:
-    """The AppCDS archive for the installed ScienceWorld jar and Java runtime."""
-    return cache_root() / f"scienceworld-{runtime_tag()}.jsa"
+    """The class cache for the installed ScienceWorld jar and the Java runtime in use."""
+    suffix = ".aot" if archive_kind() == "aot" else ".jsa"
+    return cache_root() / f"scienceworld-{runtime_tag()}{suffix}"
+
+
+def _classpath() -> str:
+    """The class path py4j's `launch_gateway` gives the JVM (its own jar, then ScienceWorld's):
+    an AOT cache is only valid for the class path it was recorded with."""
+    return os.pathsep.join((find_jar_path(), JAR_PATH))
 
 
 def _claim_build(target: Path) -> Path | None:
-    """A temporary path to dump the archive to, if this process may build it (one builder per
-    machine at a time, marked by `<archive>.building`)."""
+    """A temporary path to write the cache to, if this process may build it (one builder per
+    machine at a time, marked by `<cache>.building`)."""
     marker = target.with_suffix(".building")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -105,13 +139,20 @@ def _claim_build(target: Path) -> Path | None:
     return target.with_suffix(f".{os.getpid()}.tmp")
 
 
+#: the JVM's own log lines go to its stderr (discarded): on stdout, where py4j reads the
+#: gateway's port, a warning about a stale cache would break the start
+_QUIET_LOG = ("-Xlog:disable", "-Xlog:all=warning:stderr")
+
+
 def _archive_flags() -> tuple[list[str], tuple[Path, Path] | None]:
-    """JVM flags for the archive, and (temporary dump, archive) when this JVM builds it."""
+    """JVM flags for the class cache, and (temporary dump, cache) when this JVM builds it."""
     if not cds_enabled():
         return [], None
+    aot = archive_kind() == "aot"
     target = archive_file()
     if target.is_file():
-        return [f"-XX:SharedArchiveFile={target}", "-Xshare:auto"], None
+        use = [f"-XX:AOTCache={target}"] if aot else [f"-XX:SharedArchiveFile={target}", "-Xshare:auto"]
+        return [*_QUIET_LOG, *use] if aot else use, None
     with _archive_lock:
         if target in _building:
             return [], None
@@ -119,22 +160,92 @@ def _archive_flags() -> tuple[list[str], tuple[Path, Path] | None]:
         if dump is None:
             return [], None
         _building.add(target)
+    if aot:  # the record; `_finish_archive` makes the cache of it
+        return [*_QUIET_LOG, "-XX:AOTMode=record", f"-XX:AOTConfiguration={dump}"], (dump, target)
     return [f"-XX:ArchiveClassesAtExit={dump}"], (dump, target)
 
 
-def _finish_archive(proc, dump: Path, target: Path) -> None:  # noqa: ANN001
-    """After the builder JVM exits: move its dump into place (or drop a partial one)."""
+def _create_aot(record: Path, target: Path, options: list[str]) -> None:
+    """Turn a recorded run into the AOT cache at `target` (one short JVM run, ~1 CPU-s)."""
+    cache = target.with_suffix(f".{os.getpid()}.aot.tmp")
+    kept = [o for o in options if not o.startswith(("-XX:AOTMode=", "-XX:AOTConfiguration="))]
+    command = [_java(), *kept, "-XX:AOTMode=create", f"-XX:AOTConfiguration={record}",
+               f"-XX:AOTCache={cache}", "-cp", _classpath()]  # fmt: skip
+    try:
+        done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
+        if done.returncode == 0 and cache.is_file() and cache.stat().st_size > 0:
+            os.replace(cache, target)
+    finally:
+        cache.unlink(missing_ok=True)
+
+
+def _finish_archive(proc, dump: Path, target: Path, options: list[str]) -> None:  # noqa: ANN001
+    """After the builder JVM exits: move its dump into place, or make the AOT cache of its
+    record (or drop a partial one)."""
     try:
         proc.wait(timeout=60)
         if proc.returncode == 0 and dump.is_file() and dump.stat().st_size > 0:
-            os.replace(dump, target)
-    except Exception:  # noqa: BLE001 - an archive is an optimisation; never fail a close on it
+            if any(o.startswith("-XX:AOTMode=record") for o in options):
+                _create_aot(dump, target, options)
+            else:
+                os.replace(dump, target)
+    except Exception:  # noqa: BLE001 - a cache is an optimisation; never fail a close on it
         pass
     finally:
         dump.unlink(missing_ok=True)
         target.with_suffix(".building").unlink(missing_ok=True)
         with _archive_lock:
             _building.discard(target)
+
+
+_work = threading.local()
+
+
+@contextmanager
+def background() -> Iterator[None]:
+    """Mark the JVM calls made inside as background work (engine starts and task loads ahead
+    of need): at a JVM's turn, any caller that is not background goes first."""
+    before, _work.background = getattr(_work, "background", False), True
+    try:
+        yield
+    finally:
+        _work.background = before
+
+
+class _TurnLock:
+    """A reentrant lock under which a waiting foreground caller goes before any background one
+    (a plain lock hands a JVM back to the thread that just released it: a starter building one
+    engine after another kept an env from its first observation until every engine was built)."""
+
+    def __init__(self) -> None:
+        self._ready = threading.Condition(threading.Lock())
+        self._owner: int | None = None
+        self._depth = 0
+        self._waiting = 0  # foreground callers waiting
+
+    def __enter__(self) -> None:
+        me = threading.get_ident()
+        behind = getattr(_work, "background", False)
+        with self._ready:
+            if self._owner == me:
+                self._depth += 1
+                return
+            if not behind:
+                self._waiting += 1
+            try:
+                while self._owner is not None or (behind and self._waiting):
+                    self._ready.wait()
+            finally:
+                if not behind:
+                    self._waiting -= 1
+            self._owner, self._depth = me, 1
+
+    def __exit__(self, *exc: Any) -> None:
+        with self._ready:
+            self._depth -= 1
+            if self._depth == 0:
+                self._owner = None
+                self._ready.notify_all()
 
 
 _starts_lock = threading.Lock()
@@ -189,7 +300,12 @@ class Jvm:
         self.java_options = ([f"-Xmx{heap}"] if heap else []) + list(flags) + archive
         started = time.perf_counter()
         port, proc = launch_gateway(
-            classpath=JAR_PATH, javaopts=self.java_options, die_on_exit=True, cwd=BASEPATH, return_proc=True
+            classpath=JAR_PATH,
+            javaopts=self.java_options,
+            die_on_exit=True,
+            cwd=BASEPATH,
+            return_proc=True,
+            java_path=_java(),
         )
         launched = time.perf_counter()
         self.gateway = JavaGateway(
@@ -204,7 +320,7 @@ class Jvm:
         self.phases = {"jvm": launched - started, "connect": time.perf_counter() - launched}
         with _starts_lock:
             _starts += 1
-        self._lock = threading.RLock()
+        self._lock = _TurnLock()
         self._holder: Engine | None = None  # the engine whose state the static fields hold
         self._statics: _Statics | None = None
         self.engines = 0  # engines started here and not closed (or being built)
@@ -273,4 +389,4 @@ class Jvm:
         except Exception:  # noqa: BLE001 - the JVM may already be gone at interpreter exit
             pass
         if self._dump is not None:
-            _finish_archive(proc, *self._dump)
+            _finish_archive(proc, *self._dump, self.java_options)
