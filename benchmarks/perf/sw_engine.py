@@ -21,7 +21,7 @@ import time
 import _common  # noqa: F401 - sets paths
 from _common import median, print_table, sw_available
 
-CDS = "cds"  # stands for the class-data-sharing archive in a flag set
+CDS = "cds"  # stands for the class cache in a flag set (the AOT cache on Java 25+, else AppCDS)
 FLAG_SETS: dict[str, tuple[str, ...]] = {
     "none": (),
     "cds": (CDS,),
@@ -150,7 +150,7 @@ def main() -> None:
     args = parser.parse_args()
     if not sw_available():
         raise SystemExit("ScienceWorld or Java is not installed")
-    from evu_programs.envs.scienceworld.jvm import archive_file
+    from evu_programs.envs.scienceworld.classcache import archive_file
     from evu_programs.envs.scienceworld.simulator import Engine
 
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores shared with other jobs)")
@@ -159,8 +159,8 @@ def main() -> None:
     for name, variation in PLAYED:
         gold_engine.load(name, variation, "easy", generateGoldPath=True)
         gold[(name, variation)] = list(gold_engine.get_gold_action_sequence())
-    gold_engine.close()  # (this first engine may write the CDS archive)
-    print(f"CDS archive: {archive_file()} ({'present' if archive_file().is_file() else 'missing'})")
+    gold_engine.close()  # (this first engine may write the class cache)
+    print(f"class cache: {archive_file()} ({'present' if archive_file().is_file() else 'missing'})")
     part1(gold, args.repeats, args.heap, [x.strip() for x in args.sets.split(",") if x.strip()])
     if not args.no_loads:
         part2(args.heap)

@@ -1,5 +1,5 @@
 """Which Java runs ScienceWorld (`evu_programs.envs.scienceworld.java`), and the class cache
-each kind of runtime gets (`jvm.archive_kind`)."""
+each kind of runtime gets (`classcache.archive_kind`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("scienceworld")
 
-from evu_programs.envs.scienceworld import jvm  # noqa: E402
+from evu_programs.envs.scienceworld import classcache  # noqa: E402
 from evu_programs.envs.scienceworld.java import AOT_MIN_MAJOR, java_binary, java_major  # noqa: E402
 from evu_programs.envs.scienceworld.spec import check_java  # noqa: E402
 from evu_programs.errors import MissingDependencyError  # noqa: E402
@@ -31,7 +31,7 @@ def test_the_bundled_java_25_comes_first_then_path(monkeypatch) -> None:
 
     monkeypatch.delenv("EVU_JAVA", raising=False)
     assert java_binary() == str(JAVA)
-    assert java_major(str(JAVA)) >= AOT_MIN_MAJOR and jvm.archive_kind() == "aot"
+    assert java_major(str(JAVA)) >= AOT_MIN_MAJOR and classcache.archive_kind() == "aot"
     monkeypatch.setattr("evu_programs.envs.scienceworld.java._bundled", lambda: None)
     assert java_binary() == shutil.which("java")
 
@@ -40,7 +40,7 @@ def test_evu_java_names_the_runtime(tmp_path: Path, monkeypatch) -> None:
     java = _fake_java(tmp_path / "jdk8", 'IMPLEMENTOR="x"\nJAVA_VERSION="1.8.0_292"\n')
     monkeypatch.setenv("EVU_JAVA", str(java))
     assert java_binary() == str(java) and java_major(str(java)) == 8
-    assert jvm.archive_kind() == "cds" and jvm.archive_file().suffix == ".jsa"
+    assert classcache.archive_kind() == "cds" and classcache.archive_file().suffix == ".jsa"
     assert java_major(str(_fake_java(tmp_path / "odd", None))) == 0  # no release file: unknown
 
 
@@ -62,11 +62,11 @@ def test_class_cache_written_once_then_used(tmp_path: Path, monkeypatch, runtime
 
     monkeypatch.setenv("EVU_JAVA", str(JAVA) if runtime == "bundled" else shutil.which("java"))
     monkeypatch.setenv("EVU_CATALOGUE_DIR", str(tmp_path))
-    kind = jvm.archive_kind()
+    kind = classcache.archive_kind()
     assert kind == ("aot" if java_major(java_binary()) >= AOT_MIN_MAJOR else "cds")
     build, use = {"aot": ("-XX:AOTMode=record", "-XX:AOTCache="),
                   "cds": ("-XX:ArchiveClassesAtExit=", "-XX:SharedArchiveFile=")}[kind]  # fmt: skip
-    assert not jvm.archive_file().exists()
+    assert not classcache.archive_file().exists()
     observations = []
     for expected in (build, use, use):
         engine = Engine("256m")
@@ -74,9 +74,9 @@ def test_class_cache_written_once_then_used(tmp_path: Path, monkeypatch, runtime
         engine.server.load("find-plant", 3, "easy", False)
         observations.append(engine.server.step("look around"))
         engine.close()
-        assert jvm.archive_file().is_file() and sorted(p.name for p in tmp_path.iterdir()) == [
-            jvm.archive_file().name
+        assert classcache.archive_file().is_file() and sorted(p.name for p in tmp_path.iterdir()) == [
+            classcache.archive_file().name
         ]  # no record, marker or partial file left
         if len(observations) == 2:
-            jvm.archive_file().write_bytes(b"not a cache" * 100)
+            classcache.archive_file().write_bytes(b"not a cache" * 100)
     assert observations[0] == observations[1] == observations[2]

@@ -201,8 +201,9 @@ class ScienceWorldSpec(EnvSpec):
         """The engine is deterministic given the task, its simplification and the actions: the
         JVM's fixed identity hash (`jvm.ENGINE_FLAGS`) keeps even the order of listed objects
         stable. The key names the jar and Java runtime, the simplification and those flags."""
+        from evu_programs.envs.scienceworld.classcache import runtime_tag
         from evu_programs.envs.scienceworld.env import SIMPLIFICATION
-        from evu_programs.envs.scienceworld.jvm import ENGINE_FLAGS, runtime_tag
+        from evu_programs.envs.scienceworld.jvm import ENGINE_FLAGS
 
         simplification = options.get("simplification", SIMPLIFICATION)
         return f"scienceworld|{runtime_tag()}|{simplification}|{' '.join(ENGINE_FLAGS)}"
