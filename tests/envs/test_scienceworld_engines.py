@@ -96,9 +96,12 @@ def test_same_trajectories_through_prestarted_kept_engines(reference) -> None:
     SPEC.prestart(2, [second, first])  # two background starts, loading `second` and `first`
     env = SPEC.make_env()
     loads = counting_loads(env)
+    started = {item.key: item.future.result() for item in engines._ENGINES._queued}
+    assert all(engine.opening[0] == key for key, engine in started.items())  # each took its first look
 
     assert play(env, first, gold1) == (start1, steps1)  # the engine that preloaded `first`
     assert loads == [] and steps1[-1][1] == 100
+    assert env.engine in started.values() and env.engine.opening is None  # its reset used that look
     assert "-XX:hashCode=2" in env.engine.java_options  # our flags, not the package's
     assert play(env, second, gold2) == (start2, steps2)  # a new task: one load
     assert play(env, first, gold1) == (start1, steps1)  # the same variation again: one load

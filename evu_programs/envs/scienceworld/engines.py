@@ -27,8 +27,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["prestart", "take", "swap", "reached", "load", "release", "shutdown", "stats", "max_engines",
-           "LoadKey"]  # fmt: skip
+__all__ = ["prestart", "take", "swap", "reached", "load", "open_task", "opening", "release", "shutdown",
+           "stats", "max_engines", "LoadKey"]  # fmt: skip
 
 #: (task name, variation, simplification) of a task load
 LoadKey = tuple[str, int, str]
@@ -55,7 +55,24 @@ def load(engine: Any, key: LoadKey, gold: bool = False) -> Any:
     engine.taskName, engine.variationIdx, engine.simplificationStr = name, variation, simplification
     engine.goldPathGenerated = gold
     engine.lastStepScore = 0
+    engine.opening = None
     return engine
+
+
+def open_task(engine: Any, key: LoadKey) -> Any:
+    """Load task `key` and take the first look a reset takes (background work does this ahead of
+    the reset, so the env's first observation needs no call at the JVM's turn)."""
+    load(engine, key)
+    observation = engine.server.step("look around")
+    engine.opening = (key, engine.server.getTaskDescription(), observation)
+    return engine
+
+
+def opening(engine: Any, key: LoadKey) -> tuple[str, str] | None:
+    """(goal, first observation) of task `key` if `engine` took its first look ahead of this
+    reset (`open_task`), else None; either way the engine holds none afterwards."""
+    ahead, engine.opening = getattr(engine, "opening", None), None
+    return ahead[1:] if ahead is not None and ahead[0] == key else None
 
 
 @dataclass
@@ -102,7 +119,7 @@ class _Engines:
         with self._lock:
             self.made += 1
             self._live.add(engine)
-        return load(engine, key) if key is not None else engine
+        return open_task(engine, key) if key is not None else engine
 
     def _start_queued(self, item: _Pending) -> Any:
         """A queued start: its task is read once the JVM is up, so a start queued before the
@@ -110,7 +127,7 @@ class _Engines:
         engine = self._start(item.heap)
         with self._lock:
             key, item.sealed = item.key, True
-        return load(engine, key) if key is not None else engine
+        return open_task(engine, key) if key is not None else engine
 
     def _next_planned(self) -> LoadKey | None:
         """The first planned task no queued start or spare holds (call with the lock held)."""
@@ -126,7 +143,7 @@ class _Engines:
         if engine is None:
             self._submit(item, lambda: self._start(heap, key))
         elif key is not None:
-            self._submit(item, lambda: load(engine, key))
+            self._submit(item, lambda: open_task(engine, key))
         else:
             item.future.set_result(engine)
 

@@ -28,7 +28,8 @@ class ScienceWorldTextEnv:
     `evu_programs.envs.scienceworld.engines` when there are any. A reset loads the task once
     (the package's `reset()` would load a second time), and not at all when the engine holds
     the task freshly loaded and not yet played, or when a spare engine does (then the env
-    trades its engine for the spare)."""
+    trades its engine for the spare). A background load also takes the task's first look, so the
+    reset then makes no call to the JVM at all."""
 
     def __init__(self, jvm_heap: str | None = "384m", simplification: str = SIMPLIFICATION):
         self.jvm_heap = jvm_heap
@@ -70,6 +71,9 @@ class ScienceWorldTextEnv:
         engine = self._engine
         engine.lastStepScore = 0
         self._score = 0.0
+        ahead = engines.opening(engine, key)  # the first look, if a background load took it
+        if ahead is not None:
+            return EpisodeStart(goal=ahead[0], observation=ahead[1])
         observation = engine.server.step("look around")
         return EpisodeStart(goal=engine.server.getTaskDescription(), observation=observation)
 

@@ -75,6 +75,8 @@ class Engine(ScienceWorldEnv):
         self.saved_ids: int | None = None
         self.own: dict[str, Any] = {}  # its objects behind the simulator's module fields
         self._closed = False
+        #: (task key, goal, first observation) taken by a background load ahead of a reset
+        self.opening: tuple[Any, str, str] | None = None
         started = time.perf_counter()
         try:
             with jvm.turn(self):  # the simulator's constructor makes objects and draws numbers
