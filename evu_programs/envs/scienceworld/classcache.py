@@ -123,7 +123,7 @@ def archive_flags() -> tuple[list[str], tuple[Path, Path] | None]:
         if dump is None:
             return [], None
         _building.add(target)
-    if aot:  # the record; `_finish_archive` makes the cache of it
+    if aot:  # the record; `finish_archive` makes the cache of it
         return [*_QUIET_LOG, "-XX:AOTMode=record", f"-XX:AOTConfiguration={dump}"], (dump, target)
     return [f"-XX:ArchiveClassesAtExit={dump}"], (dump, target)
 

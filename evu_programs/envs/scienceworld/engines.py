@@ -27,8 +27,8 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["prestart", "take", "swap", "reached", "load", "open_task", "opening", "release", "shutdown",
-           "stats", "max_engines", "LoadKey"]  # fmt: skip
+__all__ = ["prestart", "take", "swap", "reached", "load", "first_look", "open_task", "opening", "release",
+           "shutdown", "stats", "max_engines", "LoadKey"]  # fmt: skip
 
 #: (task name, variation, simplification) of a task load
 LoadKey = tuple[str, int, str]
@@ -59,12 +59,17 @@ def load(engine: Any, key: LoadKey, gold: bool = False) -> Any:
     return engine
 
 
-def open_task(engine: Any, key: LoadKey) -> Any:
-    """Load task `key` and take the first look a reset takes (background work does this ahead of
-    the reset, so the env's first observation needs no call at the JVM's turn)."""
-    load(engine, key)
+def first_look(engine: Any) -> tuple[str, str]:
+    """(goal, observation) at the start of the loaded task: the look around a reset takes."""
     observation = engine.server.step("look around")
-    engine.opening = (key, engine.server.getTaskDescription(), observation)
+    return engine.server.getTaskDescription(), observation
+
+
+def open_task(engine: Any, key: LoadKey) -> Any:
+    """Load task `key` and take its `first_look` (background work does this ahead of the reset,
+    so the env's first observation needs no call at the JVM's turn)."""
+    load(engine, key)
+    engine.opening = (key, *first_look(engine))
     return engine
 
 

@@ -71,11 +71,9 @@ class ScienceWorldTextEnv:
         engine = self._engine
         engine.lastStepScore = 0
         self._score = 0.0
-        ahead = engines.opening(engine, key)  # the first look, if a background load took it
-        if ahead is not None:
-            return EpisodeStart(goal=ahead[0], observation=ahead[1])
-        observation = engine.server.step("look around")
-        return EpisodeStart(goal=engine.server.getTaskDescription(), observation=observation)
+        # the first look, taken here unless a background load took it already
+        goal, observation = engines.opening(engine, key) or engines.first_look(engine)
+        return EpisodeStart(goal=goal, observation=observation)
 
     def step(self, action: str) -> StepResult:
         self._fresh = None
