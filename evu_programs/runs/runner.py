@@ -130,26 +130,53 @@ def _lm_settings(cfg: RunConfig) -> dict[str, Any]:
 
 class _Phases:
     """Phase lines for slow starts only: a phase is announced when it is still running after
-    `delay` seconds, so input refused in the first moments gets its one error line and nothing else."""
+    `delay` seconds, so input refused in the first moments gets its one error line and nothing else.
+    A cancelled phase is never printed, even when its timer had already fired: announcing and
+    cancelling take one lock."""
 
     def __init__(self, callback: Callable[[str], None] | None, delay: float = 0.5):
         self.callback, self.delay = callback, delay
-        self._timers: list[threading.Timer] = []
+        self._lock = threading.Lock()
+        self._pending: list[_Phase] = []
 
-    def begin(self, message: str) -> threading.Timer | None:
+    def begin(self, message: str) -> _Phase | None:
         if self.callback is None:
             return None
-        timer = threading.Timer(self.delay, self.callback, (message,))
-        timer.daemon = True
-        self._timers.append(timer)
-        timer.start()
-        return timer
+        phase = _Phase(message, self._lock)
+        phase.timer = threading.Timer(self.delay, self._announce, (phase,))
+        phase.timer.daemon = True
+        self._pending.append(phase)
+        phase.timer.start()
+        return phase
+
+    def _announce(self, phase: _Phase) -> None:
+        with self._lock:
+            if not phase.cancelled and self.callback is not None:
+                self.callback(phase.message)
 
     def cancel_pending(self) -> None:
         """Drop the phases not announced yet (the run failed, or they ended quickly)."""
-        for timer in self._timers:
-            timer.cancel()
-        self._timers.clear()
+        with self._lock:  # waits for an announcement in progress; none starts after this
+            for phase in self._pending:
+                phase.cancelled = True
+                if phase.timer is not None:
+                    phase.timer.cancel()
+            self._pending.clear()
+
+
+class _Phase:
+    """One phase, announced only if still running after the delay; `cancel()` when it ended."""
+
+    def __init__(self, message: str, lock: threading.Lock):
+        self.message, self._lock = message, lock
+        self.cancelled = False
+        self.timer: threading.Timer | None = None
+
+    def cancel(self) -> None:
+        with self._lock:  # waits for an announcement in progress, and stops any later one
+            self.cancelled = True
+        if self.timer is not None:
+            self.timer.cancel()
 
 
 def _background(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Future:
@@ -275,10 +302,8 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
         finished = [r for r in store.existing() if r.error is None]
         store.keep_only(finished)  # drops errored episodes and any torn line
     configure_caches(cfg.cache_dir, cfg.env_cache)
-    starting = None
-    if lm is None and is_local(cfg.model):  # load the weights while the tasks load
-        phases.begin(f"starting the embedded model {cfg.model} (weights load and server start)...")
-        starting = _background(make_lm, cfg.model, **_lm_settings(cfg))
+    # The tasks load (tens of ms) before the embedded model starts: a malformed split file or missing
+    # data is refused before any server starts, and no weights load competes with that check.
     tasks_phase = (
         phases.begin(f"loading {spec.name} tasks ({cfg.split_file or cfg.split})...")
         if tasks is None
@@ -290,6 +315,10 @@ def _run(variant, env, split, out, program, config, model, tasks, resume, on_epi
     chosen_tasks = chosen_tasks[: cfg.limit] if cfg.limit is not None else chosen_tasks
     if not chosen_tasks:
         raise EvuError(f"no tasks in {spec.name} split {cfg.split!r}")
+    starting = None
+    if lm is None and is_local(cfg.model):  # the weights load while the envs start and the program builds
+        phases.begin(f"starting the embedded model {cfg.model} (weights load and server start)...")
+        starting = _background(make_lm, cfg.model, **_lm_settings(cfg))
     done_ids = {r.episode_id for r in finished}
     todo = dispatch_order(spec, [t for t in chosen_tasks if t.id not in done_ids], cfg.workers)
     if cfg.backend == "threads" and todo:  # slow env starts (JVMs) overlap the LM setup below
