@@ -32,9 +32,7 @@ def one_start() -> dict:
     jvm = Jvm(scaled_heap("384m", len(TASKS)))
     made, ready = [], []
     for name, variation in TASKS:
-        engine = Engine("384m", jvm=jvm)
-        engines.load(engine, (name, variation, "easy"))
-        engine.server.step("look around")
+        engine = engines.open_task(Engine("384m", jvm=jvm), (name, variation, "easy"))  # load, first look
         made.append(engine)
         ready.append(time.perf_counter() - started)
     steps = []

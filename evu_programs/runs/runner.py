@@ -136,47 +136,44 @@ class _Phases:
 
     def __init__(self, callback: Callable[[str], None] | None, delay: float = 0.5):
         self.callback, self.delay = callback, delay
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # reentrant: `cancel_pending` cancels each phase under it
         self._pending: list[_Phase] = []
 
     def begin(self, message: str) -> _Phase | None:
         if self.callback is None:
             return None
-        phase = _Phase(message, self._lock)
-        phase.timer = threading.Timer(self.delay, self._announce, (phase,))
-        phase.timer.daemon = True
+        phase = _Phase(message, self.delay, self.callback, self._lock)
         self._pending.append(phase)
-        phase.timer.start()
         return phase
-
-    def _announce(self, phase: _Phase) -> None:
-        with self._lock:
-            if not phase.cancelled and self.callback is not None:
-                self.callback(phase.message)
 
     def cancel_pending(self) -> None:
         """Drop the phases not announced yet (the run failed, or they ended quickly)."""
-        with self._lock:  # waits for an announcement in progress; none starts after this
+        with self._lock:  # all at once: no phase line starts after this
             for phase in self._pending:
-                phase.cancelled = True
-                if phase.timer is not None:
-                    phase.timer.cancel()
+                phase.cancel()
             self._pending.clear()
 
 
 class _Phase:
-    """One phase, announced only if still running after the delay; `cancel()` when it ended."""
+    """One phase, announced by `callback` if still running after `delay` seconds; `cancel()`
+    when it ended."""
 
-    def __init__(self, message: str, lock: threading.Lock):
-        self.message, self._lock = message, lock
+    def __init__(self, message: str, delay: float, callback: Callable[[str], None], lock: threading.RLock):
+        self.message, self._callback, self._lock = message, callback, lock
         self.cancelled = False
-        self.timer: threading.Timer | None = None
+        self._timer = threading.Timer(delay, self._announce)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def _announce(self) -> None:
+        with self._lock:
+            if not self.cancelled:
+                self._callback(self.message)
 
     def cancel(self) -> None:
         with self._lock:  # waits for an announcement in progress, and stops any later one
             self.cancelled = True
-        if self.timer is not None:
-            self.timer.cancel()
+            self._timer.cancel()
 
 
 def _background(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Future:

@@ -114,8 +114,9 @@ def archive_flags() -> tuple[list[str], tuple[Path, Path] | None]:
     aot = archive_kind() == "aot"
     target = archive_file()
     if target.is_file():
-        use = [f"-XX:AOTCache={target}"] if aot else [f"-XX:SharedArchiveFile={target}", "-Xshare:auto"]
-        return [*_QUIET_LOG, *use] if aot else use, None
+        if aot:
+            return [*_QUIET_LOG, f"-XX:AOTCache={target}"], None
+        return [f"-XX:SharedArchiveFile={target}", "-Xshare:auto"], None
     with _archive_lock:
         if target in _building:
             return [], None
