@@ -8,6 +8,7 @@ from typing import Annotated, Any
 import typer
 
 from evu_programs.cli.errors import EXIT_EPISODE_ERRORS, user_errors
+from evu_programs.cli.options import split_list
 from evu_programs.settings import CACHE_DIR
 
 __all__ = ["bench"]
@@ -20,7 +21,9 @@ def bench(
         str | None, typer.Option(help="'local' or a LiteLLM model string (default: the config's, else local)")
     ] = None,
     out: Annotated[Path, typer.Option(help="folder for the runs and the report")] = Path("runs/bench"),
-    env: Annotated[list[str] | None, typer.Option(help="only these envs of the grid (repeatable)")] = None,
+    env: Annotated[
+        list[str] | None, typer.Option(help="only these envs of the grid (repeatable, or comma-separated)")
+    ] = None,
     workers: Annotated[int | None, typer.Option(help="episodes in parallel (overrides the config)")] = None,
     limit: Annotated[int | None, typer.Option(help="first N tasks of each split (quick runs)")] = None,
     max_steps: Annotated[int | None, typer.Option(help="cap every task's step limit")] = None,
@@ -31,6 +34,7 @@ def bench(
     from evu_programs.experiment.bench import expand, load_config, run_bench
 
     grid = load_config(config)
+    env = split_list(env)
     overrides: dict[str, Any] = {"workers": workers, "limit": limit, "max_steps": max_steps,
                                  "cache_dir": str(cache_dir) if cache_dir else None}  # fmt: skip
     if dry_run:

@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from evu_programs.errors import EvuError, MissingDataError
+from evu_programs.errors import EvuError, MissingDataError, UnknownNameError
 from evu_programs.runs.config import RunConfig
 
 __all__ = ["BenchConfig", "RunSpec", "BenchOutcome", "load_config", "expand", "run_bench", "RUN_OPTIONS"]
@@ -105,6 +105,9 @@ def expand(config: BenchConfig, envs: Sequence[str] | None = None, **overrides: 
     for variant in config.variants:
         get_variant(variant)  # an unknown name fails before anything runs
     extra = _check_options({k: v for k, v in overrides.items() if v is not None}, "overrides")
+    for env in envs or ():
+        if env not in config.envs:  # named alone, with the grid's own envs
+            raise UnknownNameError("env of this grid", env, list(config.envs))
     specs: list[RunSpec] = []
     for env in config.envs:
         if envs and env not in envs:

@@ -81,9 +81,11 @@ class SftCompareConfig(BaseModel):
     @field_validator("decodings")
     @classmethod
     def _decodings(cls, value: list[str]) -> list[str]:
-        unknown = [d for d in value if d not in DECODINGS]
-        if unknown or not value:
-            raise ValueError(f"decodings are {' and/or '.join(DECODINGS)}, got {value}")
+        if not value:
+            raise ValueError(f"name at least one decoding: {' and/or '.join(DECODINGS)}")
+        for item in value:
+            if item not in DECODINGS:  # the unknown item alone, with the valid ones
+                raise ValueError(f"unknown decoding {item!r}; decodings are {' and/or '.join(DECODINGS)}")
         return list(dict.fromkeys(value))
 
     def check(self) -> None:

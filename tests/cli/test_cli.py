@@ -85,3 +85,67 @@ def test_a_setting_on_by_default_can_be_turned_off(monkeypatch, flag, value):
     result = evu_in_process("run", *([flag] if flag else []), "--no-strict-estimate")
     assert result.returncode == 2 and "stop here" in result.stderr
     assert seen.get("env_cache") is value and seen["strict_estimate"] is False
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--variants", "react,react+evu", "--decodings", "actions, none"],
+        ["--variants", "react", "--variants", "react+evu", "--decodings", "actions", "--decodings", "none"],
+        ["--variants", "react,", "--variants", "react+evu", "--decodings", "actions,none"],
+    ],
+)
+def test_list_options_take_commas_and_repeats_alike(monkeypatch, args):
+    """A list option reads `a,b` as `--x a --x b` (blanks dropped); the config sees the same list."""
+    import evu_programs.experiment.config as config_module
+    from evu_programs.errors import EvuError
+
+    seen = {}
+
+    def capture(path, **given):
+        seen.update(given)
+        raise EvuError("stop here")
+
+    monkeypatch.setattr(config_module, "load_config", capture)
+    done = evu_in_process("experiment", "sft-compare", *args)
+    assert done.returncode == 2 and "stop here" in done.stderr
+    assert seen["variants"] == ["react", "react+evu"]
+    assert sorted(seen["decodings"]) == ["actions", "none"]
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--variants", "react,react+evv"], "unknown variant 'react+evv'"),
+        (["--decodings", "actions,greedy"], "unknown decoding 'greedy'"),
+    ],
+)
+def test_an_unknown_list_item_is_named_alone(args, needle, tmp_path):
+    done = evu_in_process("experiment", "sft-compare", "--out", str(tmp_path / "x"), *args)
+    one_error_line(done, needle)
+    assert "react,react+evv" not in done.stderr and "actions,greedy" not in done.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_bench_envs_take_commas_and_refuse_an_unknown_one(tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text(
+        'name = "g"\nenvs = ["scienceworld", "alfworld"]\nsplits = ["seen"]\nvariants = ["react"]\n'
+    )
+    listed = evu_in_process("bench", str(grid), "--env", "alfworld,scienceworld", "--dry-run")
+    assert listed.returncode == 0, listed.stderr
+    assert len(listed.stdout.splitlines()) == 2
+    one_error_line(evu_in_process("bench", str(grid), "--env", "alfworld,minecraft", "--dry-run"),
+                   "unknown env of this grid 'minecraft'")  # fmt: skip
+
+
+def test_every_list_option_says_it_takes_commas():
+    """Options generated from a config with a list field say so in --help; dict options do not."""
+    from evu_programs.cli.options import list_fields
+    from evu_programs.experiment.config import SftCompareConfig
+    from evu_programs.runs.config import RunConfig
+
+    assert {"variants", "decodings"} <= list_fields(SftCompareConfig)
+    assert "env_options" not in list_fields(SftCompareConfig) | list_fields(RunConfig)
+    shown = evu_in_process("experiment", "sft-compare", "--help").stdout
+    assert shown.count("comma-separated") >= 2

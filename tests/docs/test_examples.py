@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
@@ -53,11 +54,19 @@ def _page_params() -> list:
     return params
 
 
+def scripts_dir() -> str:
+    """Where this interpreter's console scripts (`evu`) are installed."""
+    return sysconfig.get_path("scripts")
+
+
 def example_env(mock_base: str, **extra: str) -> dict[str, str]:
     """The environment an example process gets: the suite's own (hermetic) plus the mock server
-    behind every `openai/...` model string and a key it accepts."""
+    behind every `openai/...` model string and a key it accepts. The scripts folder of the
+    interpreter running the tests comes first on PATH, so `evu` is the one installed beside it
+    even when its venv is not activated (`<venv>/bin/python -m pytest`, as IDEs run it)."""
     return {
         **os.environ,
+        "PATH": os.pathsep.join([scripts_dir(), os.environ.get("PATH", "")]),
         "OPENAI_API_BASE": mock_base,
         "OPENAI_BASE_URL": mock_base,
         "OPENAI_API_KEY": "docs-example-key",
@@ -135,6 +144,18 @@ def test_a_failing_example_fails_at_its_markdown_line(tmp_path: Path):
     stale = Block(Path("page.md"), 3, "bash", "evu envs\n", rewrites=[("--steps 30", "--steps 1")])
     with pytest.raises(MarkdownExampleError, match="matches nothing"):
         stale.prepared({})
+
+
+def test_examples_find_the_evu_beside_the_interpreter(tmp_path: Path, monkeypatch):
+    """With a PATH that holds no `evu` (a venv's python run without activating the venv), a shell
+    example still runs the `evu` installed beside the interpreter running the tests."""
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")
+    page = tmp_path / "page.md"
+    page.write_text("# t\n\n```bash\ncommand -v evu > where.txt\nevu envs > envs.txt\n```\n")
+    done = run_blocks(read_blocks(page, tmp_path), tmp_path, example_env("http://127.0.0.1:9"), {})
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert Path((tmp_path / "where.txt").read_text().strip()).parent == Path(scripts_dir())
+    assert "scienceworld" in (tmp_path / "envs.txt").read_text()
 
 
 @pytest.mark.parametrize(
