@@ -1,14 +1,18 @@
-"""One report row per evaluated model and decoding: outcome, format, cost, belief accuracy and
+"""One report row per evaluated model and decoding: outcome, format, cost, the belief's precision
+and recall against the true observed state (beside the trivial baselines' on the same steps) and
 the probe's belief value, each None ("n/a") where nothing was measured."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel, Field
 
 from evu_programs.results.metrics import wilson_interval
+
+if TYPE_CHECKING:
+    from evu_programs.envs.base import EnvSpec
 
 __all__ = ["EvalRow", "eval_row", "probe_value"]
 
@@ -30,8 +34,23 @@ class EvalRow(BaseModel):
     grounding: float | None = Field(default=None, description="actions the env accepted / actions")
     tokens_per_step: float | None = None
     s_per_step: float | None = Field(default=None, description="episode wall time / steps")
-    belief_stated: int = Field(default=0, description="belief facts the model stated")
-    belief_accuracy: float | None = Field(default=None, description="stated facts the env confirms")
+    belief_stated: int = Field(default=0, description="belief facts the model stated, every step counted")
+    belief_precision: float | None = Field(
+        default=None, description="stated facts true and perceived, each counted once per change"
+    )
+    belief_recall: float | None = Field(
+        default=None, description="facts of the true observed state the belief states, once per change"
+    )
+    belief_precision_steps: float | None = Field(default=None, description="precision, every step counted")
+    belief_recall_steps: float | None = Field(default=None, description="recall, every step counted")
+    belief_verdict: str | None = Field(
+        default=None, description="'better than every baseline' or 'no better than <baseline>' (by F1)"
+    )
+    belief: dict[str, Any] | None = Field(
+        default=None,
+        description="the model's and each baseline's counts by fact type (a BeliefComparison as JSON); "
+        "None when the run states no belief",
+    )
     probe_A: float | None = Field(default=None, description="mean true belief value on neglect cases")
     probe_n: int = 0
     probe_note: str | None = None
@@ -46,10 +65,11 @@ def _share(part: float, whole: float) -> float | None:
 
 
 def eval_row(
-    model: str, variant: str, decoding: str, run_dir: Path, env: str, env_options: dict[str, Any]
+    model: str, variant: str, decoding: str, run_dir: Path, env: str | EnvSpec, env_options: dict[str, Any]
 ) -> EvalRow:
-    """The row of the evaluation run in `run_dir` (its belief facts checked by replaying it)."""
-    from evu_programs.export.grounded.check import check_run
+    """The row of the evaluation run in `run_dir` (its belief facts scored by replaying it in
+    `env`, a name or a spec)."""
+    from evu_programs.export.grounded.check import score_run
     from evu_programs.runs.store import open_run
 
     records = open_run(run_dir, need_episodes=True).records()
@@ -57,7 +77,8 @@ def eval_row(
     steps = [s for r in done for s in r.trajectory]
     actions = [s for s in steps if s.action]
     successes = sum(r.success for r in done)
-    check = check_run(done, env, **env_options)
+    belief = score_run(done, env, **env_options)
+    total = belief.model.total
     return EvalRow(
         model=model,
         variant=variant,
@@ -73,8 +94,13 @@ def eval_row(
         grounding=_share(sum(s.valid for s in actions), len(actions)),
         tokens_per_step=_share(sum(s.prompt_tokens + s.completion_tokens for s in steps), len(steps)),
         s_per_step=_share(sum(r.wall_time_s for r in done), len(steps)),
-        belief_stated=check.stated,
-        belief_accuracy=check.accuracy,
+        belief_stated=total.stated_steps,
+        belief_precision=total.precision,
+        belief_recall=total.recall,
+        belief_precision_steps=total.precision_steps,
+        belief_recall_steps=total.recall_steps,
+        belief_verdict=belief.verdict,
+        belief=belief.model_dump(mode="json") if belief.model.steps else None,
     )
 
 

@@ -1,9 +1,12 @@
-"""The SFT comparison's report: `report.md` (one table row per model x decoding), `results.json`
-(the config, the rows and every stage's summary) and `results.png` (success and belief accuracy
-per row, when matplotlib is installed)."""
+"""The SFT comparison's report: `report.md` (one table row per model x decoding, the belief table
+with the trivial baselines beside each model, and the Fisher exact tests of success between the
+trained arms), `results.json` (the config, the rows, the tests and every stage's summary) and
+`results.png` (success with its Wilson interval, belief precision and recall with the baselines
+marked, "n/a" where a row has nothing to show; when matplotlib is installed)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -12,8 +15,9 @@ from typing import Any
 from evu_programs.experiment.config import SftCompareConfig
 from evu_programs.experiment.metrics import EvalRow
 from evu_programs.fileio import write_atomic
+from evu_programs.results.metrics import fisher_exact
 
-__all__ = ["write_report", "markdown_table", "COLUMNS"]
+__all__ = ["write_report", "markdown_table", "belief_table", "success_tests", "COLUMNS", "BELIEF_COLUMNS"]
 
 COLUMNS = (
     "model",
@@ -23,9 +27,12 @@ COLUMNS = (
     "grounding",
     "tokens/step",
     "s/step",
-    "belief accuracy",
+    "belief precision / recall",
     "probe A (neglect)",
 )
+#: The fact types of the belief table (`export.grounded.check.FACT_TYPES` without progress).
+TYPES = ("location", "holding", "object location", "object state")
+BELIEF_COLUMNS = ("row", "belief by", "precision", "recall", "F1", "every step P / R", *TYPES)
 
 
 def _pct(x: float | None) -> str:
@@ -36,17 +43,23 @@ def _num(x: float | None, digits: int = 1) -> str:
     return "n/a" if x is None else f"{x:.{digits}f}"
 
 
+def _finished(row: EvalRow) -> int:
+    return row.episodes - row.errors
+
+
 def _success(row: EvalRow) -> str:
     if row.success_rate is None or row.success_ci is None:
         return "n/a"
     lo, hi = row.success_ci
-    return f"{row.successes}/{row.episodes - row.errors} = {row.success_rate:.0%} ({lo:.0%}-{hi:.0%})"
+    return f"{row.successes}/{_finished(row)} = {row.success_rate:.0%} ({lo:.0%}-{hi:.0%})"
 
 
 def _belief(row: EvalRow) -> str:
-    if row.belief_accuracy is None:
+    if row.belief is None:
         return "n/a (no belief stated)"
-    return f"{row.belief_accuracy:.0%} of {row.belief_stated}"
+    text = f"{_pct(row.belief_precision)} / {_pct(row.belief_recall)}"
+    verdict = row.belief_verdict or ""
+    return f"{text} ({verdict})" if verdict.startswith("no better") else text
 
 
 def _probe(row: EvalRow) -> str:
@@ -74,6 +87,92 @@ def markdown_table(rows: Sequence[EvalRow]) -> str:
     return "\n".join(lines)
 
 
+def _writers(row: EvalRow) -> list[tuple[str, dict[str, Any]]]:
+    """(who wrote the belief, its score as JSON): the model first, then each baseline."""
+    if row.belief is None:
+        return []
+    return [("the model", row.belief["model"]), *row.belief["baselines"].items()]
+
+
+def _ratio_cell(part: int, whole: int) -> str:
+    return f"{part / whole:.0%} of {whole}" if whole else "n/a"
+
+
+def _pr(counts: dict[str, Any]) -> str:
+    return f"{_pct(counts.get('precision'))} / {_pct(counts.get('recall'))}"
+
+
+def belief_table(rows: Sequence[EvalRow]) -> str:
+    """One line per model row and belief writer (the model, then each baseline on the same
+    steps): precision and recall once per change (with the count each is over), their F1, the
+    every-step figures and the breakdown by fact type; the model's line says when it is no
+    better than its best baseline."""
+    lines = ["| " + " | ".join(BELIEF_COLUMNS) + " |", "|" + "---|" * len(BELIEF_COLUMNS)]
+    for row in rows:
+        writers = _writers(row)
+        if not writers:
+            lines.append("| " + " | ".join([row.label, "n/a (no belief stated)", *["n/a"] * 8]) + " |")
+            continue
+        for i, (name, score) in enumerate(writers):
+            t = score["total"]
+            by = score["by_type"]
+            who = name if i else f"**{name}**" + (f" ({row.belief_verdict})" if row.belief_verdict else "")
+            every = f"{_pct(t['precision_steps'])} / {_pct(t['recall_steps'])}"
+            cells = [
+                row.label if i == 0 else "",
+                who,
+                _ratio_cell(t["correct"], t["stated"]),
+                _ratio_cell(t["recalled"], t["knowable"]),
+                _pct(t["f1"]),
+                every,
+                *[_pr(by.get(kind, {})) for kind in TYPES],
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def success_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
+    """For each decoding, a two-sided Fisher exact test of success between every two trained
+    arms (the `sft` rows), over their finished episodes."""
+    out = []
+    sft = [r for r in rows if r.model == "sft"]
+    for decoding in dict.fromkeys(r.decoding for r in sft):
+        same = [r for r in sft if r.decoding == decoding]
+        for a, b in itertools.combinations(same, 2):
+            na, nb = _finished(a), _finished(b)
+            p = (
+                fisher_exact(a.successes, na - a.successes, b.successes, nb - b.successes)
+                if na and nb
+                else None
+            )
+            out.append(
+                {
+                    "decoding": decoding,
+                    "a": a.label,
+                    "b": b.label,
+                    "a_successes": a.successes,
+                    "a_finished": na,
+                    "b_successes": b.successes,
+                    "b_finished": nb,
+                    "fisher_p": p,
+                }
+            )
+    return out
+
+
+def _test_lines(tests: Sequence[dict[str, Any]]) -> list[str]:
+    if not tests:
+        return ["- n/a (fewer than two trained arms evaluated under one decoding)"]
+    lines = []
+    for t in tests:
+        p = "n/a (an arm has no finished episode)" if t["fisher_p"] is None else f"p = {t['fisher_p']:.3g}"
+        lines.append(
+            f"- {t['a']} {t['a_successes']}/{t['a_finished']} against {t['b']} "
+            f"{t['b_successes']}/{t['b_finished']}: {p}"
+        )
+    return lines
+
+
 ENGINES = {
     "hf": "transformers (`hf:`)",
     "llama.cpp": "the embedded llama.cpp (each checkpoint as an f16 GGUF)",
@@ -96,6 +195,16 @@ def _context(config: SftCompareConfig, stages: dict[str, Any]) -> list[str]:
     return lines
 
 
+_ARM = {"evu": "#c8453a", "other": "#9e9e9e"}
+_MARKS = ("o", "s", "^", "D", "v")
+_HOLLOW = {"color": "black", "markerfacecolor": "white"}
+_RIGHT = 1.22  # the x range: room right of 100% for each bar's figure
+
+
+def _colour(row: EvalRow) -> str:
+    return _ARM["evu" if "evu" in row.variant else "other"]
+
+
 def _plot(out: Path, rows: Sequence[EvalRow]) -> Path | None:
     from evu_programs.errors import MissingDependencyError
     from evu_programs.util.figures import pyplot, save
@@ -104,18 +213,72 @@ def _plot(out: Path, rows: Sequence[EvalRow]) -> Path | None:
         plt = pyplot()
     except MissingDependencyError:
         return None
-    fig, axes = plt.subplots(1, 2, figsize=(10, 0.5 * len(rows) + 1.8), sharey=True)
-    labels = [r.label for r in rows]
-    for ax, title, values in (
-        (axes[0], "success rate", [r.success_rate or 0.0 for r in rows]),
-        (axes[1], "belief accuracy", [r.belief_accuracy or 0.0 for r in rows]),
-    ):
-        ax.barh(labels, values, color=["#c8453a" if "evu" in r.variant else "#9e9e9e" for r in rows])
-        ax.set_xlim(0, 1)
-        ax.set_title(title)
-    axes[0].invert_yaxis()
-    fig.tight_layout()
+    names = list(dict.fromkeys(n for r in rows for n, _ in _writers(r)[1:]))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 0.6 * len(rows) + 2.4), sharey=True)
+    ys = list(range(len(rows)))
+    for ax in axes:
+        ax.set_xlim(0, _RIGHT)
+        ax.set_xticks([0, 0.25, 0.5, 0.75, 1.0], ["0", "25%", "50%", "75%", "100%"])
+        ax.axvline(1.0, color="#bbbbbb", lw=0.8)
+        ax.set_yticks(ys, [r.label for r in rows])
+        ax.set_ylim(len(rows) - 0.5, -0.5)  # the first row on top
+        ax.grid(axis="x", alpha=0.3)
+    _success_panel(axes[0], rows)
+    for ax, key, title in ((axes[1], "precision", "belief precision"), (axes[2], "recall", "belief recall")):
+        _belief_panel(ax, rows, key, names)
+        ax.set_title(f"{title} (once per change)")
+    handles = [
+        plt.Line2D([], [], marker=_MARKS[i % len(_MARKS)], ls="", label=n, **_HOLLOW)
+        for i, n in enumerate(names)
+    ]
+    if handles and any(r.belief for r in rows):
+        fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False,
+                   title="baselines on the same steps (markers)", title_fontsize=8)  # fmt: skip
+        fig.tight_layout(rect=(0, 0.12, 1, 1))
+    else:
+        fig.tight_layout()
     return save(fig, out / "results.png", dpi=110)
+
+
+def _na(ax: Any, y: int, why: str = "n/a") -> None:
+    ax.text(0.02, y, why, va="center", ha="left", fontsize=9, color="#555555")
+
+
+def _success_panel(ax: Any, rows: Sequence[EvalRow]) -> None:
+    """Success rates as bars, each with its 95% Wilson interval as a whisker."""
+    ax.set_title("success (95% Wilson interval)")
+    for y, row in enumerate(rows):
+        if row.success_rate is None or row.success_ci is None:
+            _na(ax, y, "n/a (no finished episode)")
+            continue
+        lo, hi = row.success_ci
+        rate = row.success_rate
+        ax.barh(y, rate, color=_colour(row), height=0.5)
+        whisker = [[rate - lo], [hi - rate]]
+        ax.errorbar(rate, y, xerr=whisker, fmt="|", color="black", capsize=4, markersize=10)
+        ax.text(1.03, y, f"{row.successes}/{_finished(row)}", va="center", fontsize=8)
+
+
+def _belief_panel(ax: Any, rows: Sequence[EvalRow], key: str, names: Sequence[str]) -> None:
+    """The model's `key` (precision or recall) as a bar, each baseline's as a marker just
+    above or below it (so equal values stay apart)."""
+    for y, row in enumerate(rows):
+        writers = _writers(row)
+        if not writers:
+            _na(ax, y, "n/a (no belief stated)")
+            continue
+        value = writers[0][1]["total"].get(key)
+        if value is None:
+            _na(ax, y, "n/a (nothing to count)")
+        else:
+            ax.barh(y, value, color=_colour(row), height=0.5)
+            ax.text(1.03, y, f"{value:.0%}", va="center", fontsize=8)
+        for name, score in writers[1:]:
+            i = names.index(name)
+            other = score["total"].get(key)
+            if other is not None:
+                offset = (i - (len(names) - 1) / 2) * 0.16
+                ax.plot(other, y + offset, _MARKS[i % len(_MARKS)], markersize=6, clip_on=False, **_HOLLOW)
 
 
 def write_report(
@@ -127,6 +290,7 @@ def write_report(
 ) -> list[Path]:
     """Write `report.md`, `results.json` and (with matplotlib) `results.png` into `out`;
     `pending` evaluations not finished yet are announced at the top."""
+    tests = success_tests(rows)
     text = [
         "# SFT comparison",
         "",
@@ -140,15 +304,34 @@ def write_report(
         "",
         markdown_table(rows),
         "",
-        "belief accuracy: the share of the belief facts a model stated that the env's true state "
-        "confirms (each episode replayed); probe A: the mean debiased belief value on the neglect "
+        "belief precision / recall: of the facts a model's belief stated, the share that were true "
+        "and about something it had perceived; of the facts of the true observed state (what the "
+        "env-grounded annotator would write along the same actions), the share the belief stated; "
+        "each fact counted once per change. Probe A: the mean debiased belief value on the neglect "
         "cases (> 0 agrees with the world). n/a: nothing to measure.",
+        "",
+        "## Belief against the true observed state, beside trivial baselines",
+        "",
+        "Each baseline writes a belief on the same steps of the model's own episodes and is scored "
+        "by the same code: `last observation` restates what the last observation shows, `last go-to "
+        "+ taken` says where the last move went and what the last take picked up, `constant` keeps "
+        "the first step's belief. Counts are once per change; `every step` counts a persisting "
+        "fact at every step. Fact types: precision / recall.",
+        "",
+        belief_table(rows),
+        "",
+        "## Success between the trained arms",
+        "",
+        "Two-sided Fisher exact test over the finished episodes:",
+        "",
+        *_test_lines(tests),
         "",
     ]
     written = [write_atomic(out / "report.md", "\n".join(text))]
     results = {
         "config": config.model_dump(mode="json"),
         "rows": [r.model_dump(mode="json") for r in rows],
+        "success_tests": tests,
         "stages": stages,
         "pending_evaluations": pending,
     }

@@ -19,6 +19,7 @@ from evu_programs.records import EpisodeRecord
 
 __all__ = [
     "wilson_interval",
+    "fisher_exact",
     "SplitSummary",
     "summarize",
     "format_summary",
@@ -51,6 +52,26 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
     # Clamp float noise at the ends (0/n and n/n give exact 0 and 1 bounds).
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def fisher_exact(a: int, b: int, c: int, d: int) -> float:
+    """Two-sided p-value of Fisher's exact test on the 2x2 table [[a, b], [c, d]] (e.g. arm 1:
+    a successes, b failures; arm 2: c successes, d failures): the total hypergeometric
+    probability, with the table's margins fixed, of every table no more likely than this one."""
+    if min(a, b, c, d) < 0:
+        raise ValueError(f"a 2x2 table of counts cannot hold a negative cell: {[[a, b], [c, d]]}")
+    row1, col1, n = a + b, a + c, a + b + c + d
+    if n == 0:
+        return 1.0
+    lo, hi = max(0, col1 - (n - row1)), min(row1, col1)
+
+    def weight(x: int) -> int:  # tables counted with the margins fixed: C(row1, x) C(row2, col1 - x)
+        return math.comb(row1, x) * math.comb(n - row1, col1 - x)
+
+    observed = weight(a)
+    # Integer weights: ties with the observed table compare exactly (no float tolerance needed).
+    tail = sum(w for w in map(weight, range(lo, hi + 1)) if w <= observed)
+    return min(1.0, tail / math.comb(n, col1))
 
 
 class SplitSummary(BaseModel):

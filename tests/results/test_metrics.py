@@ -1,5 +1,5 @@
-"""Split metrics: Wilson interval, grounding arithmetic, per-type breakdown, errored episodes, and
-figures over nothing (n/a, never 0 or 1)."""
+"""Split metrics: Wilson interval, Fisher's exact test, grounding arithmetic, per-type breakdown,
+errored episodes, and figures over nothing (n/a, never 0 or 1)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,14 @@ import pytest
 
 from evu_programs.envs.base import Task
 from evu_programs.records import EpisodeRecord
-from evu_programs.results.metrics import error_headline, format_summary, show, summarize, wilson_interval
+from evu_programs.results.metrics import (
+    error_headline,
+    fisher_exact,
+    format_summary,
+    show,
+    summarize,
+    wilson_interval,
+)
 
 
 def episode(i: int, *, task_type: str = "a", success: bool = False, steps: int = 10, invalid: int = 0,
@@ -48,6 +55,39 @@ def test_wilson_edge_cases() -> None:
     assert wide[0] < narrow[0] and wide[1] > narrow[1]
     with pytest.raises(ValueError):
         wilson_interval(3, 2)
+
+
+@pytest.mark.parametrize(
+    ("table", "p"),
+    [
+        # margins 4/4: the tables x = 0..4 weigh 1, 16, 36, 16, 1 (of 70); x = 3 and all no likelier
+        ((3, 1, 1, 3), 34 / 70),
+        # 0 of 12 against 3 of 12: x = 0..3 weigh 220, 792, 792, 220 (of C(24, 3) = 2024)
+        ((0, 12, 3, 9), 440 / 2024),
+        ((0, 12, 0, 12), 1.0),  # every model at 0/12: no evidence of a difference
+        ((5, 0, 0, 5), 2 / 252),  # the two extreme tables of C(10, 5) = 252
+        ((1, 9, 11, 3), 0.0027594561852200836),  # a textbook example
+        ((0, 0, 0, 0), 1.0),
+    ],
+)
+def test_fisher_exact_known_values(table: tuple[int, int, int, int], p: float) -> None:
+    assert fisher_exact(*table) == pytest.approx(p, rel=1e-12)
+    a, b, c, d = table
+    # the same table read with the arms or the outcomes swapped, or transposed
+    for same in ((c, d, a, b), (b, a, d, c), (a, c, b, d)):
+        assert fisher_exact(*same) == pytest.approx(p, rel=1e-12)
+
+
+def test_fisher_exact_agrees_with_an_independent_implementation() -> None:
+    stats = pytest.importorskip("scipy.stats")
+    for table in [(2, 10, 7, 5), (0, 12, 6, 6), (12, 0, 11, 1), (3, 17, 9, 11), (1, 1, 1, 30)]:
+        a, b, c, d = table
+        assert fisher_exact(*table) == pytest.approx(stats.fisher_exact([[a, b], [c, d]]).pvalue, rel=1e-9)
+
+
+def test_fisher_exact_refuses_a_negative_count() -> None:
+    with pytest.raises(ValueError, match="negative"):
+        fisher_exact(1, -1, 2, 3)
 
 
 def test_grounding_rate_is_pooled_over_actions_not_averaged_over_episodes() -> None:

@@ -2,10 +2,13 @@
 
 Two train games and two held-out games; each variant's expert paths annotated from the env's
 true state, exported, trained 2 steps, and every model played 2 steps per held-out game. The test
-checks the stages, the files, the report's rows, and that a second call reuses every stage."""
+checks the stages, the files, the report's rows (belief precision and recall beside the trivial
+baselines, the Fisher exact test of success between the trained arms, the plot), and that a
+second call reuses every stage."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -105,12 +108,41 @@ def test_two_tasks_two_steps(games, tiny_alfworld_base, tmp_path, monkeypatch):
         assert row["tokens_per_step"] > 0 and row["s_per_step"] > 0
         if row["decoding"] == "actions":
             assert row["parse_rate"] == 1.0, row  # the grammar makes every reply parse
-        if row["variant"] == "react":
-            assert row["belief_accuracy"] is None  # ReAct states no belief
+        if row["variant"] == "react":  # ReAct states no belief
+            assert row["belief"] is None and row["belief_precision"] is None and row["belief_verdict"] is None
+        elif row["decoding"] == "actions":  # the grammar writes every field: the belief is scored
+            belief = row["belief"]
+            assert belief is not None and row["belief_verdict"] is not None, row
+            assert list(belief["baselines"]) == ["last observation", "last go-to + taken", "constant"]
+            steps = belief["model"]["steps"]
+            assert steps > 0 and all(b["steps"] == steps for b in belief["baselines"].values())
+            total = belief["model"]["total"]
+            assert row["belief_recall"] == total["recall"] and 0 <= total["recall"] <= 1
+            assert total["knowable"] <= total["knowable_steps"]  # once per change <= every step
+            assert set(belief["model"]["by_type"]) >= {
+                "location",
+                "holding",
+                "object location",
+                "object state",
+            }
     report = (out / "report.md").read_text()
-    table = [line for line in report.splitlines() if line.startswith("| ")]
+    main, beliefs, success = report.split("\n## ")[:3]
+    table = [line for line in main.splitlines() if line.startswith("| ")]
     assert len(table) == 1 + len(rows)  # header + one row per model x decoding
-    assert "belief accuracy" in table[0] and f"sft react+evu ({DECODINGS[-1]})" in report
+    assert "belief precision / recall" in table[0] and f"sft react+evu ({DECODINGS[-1]})" in report
+    # the belief table: an n/a line per ReAct row, the model and its three baselines per EVU row
+    belief_lines = [line for line in beliefs.splitlines() if line.startswith("| ")][1:]
+    scored = [r for r in rows if r["belief"] is not None]
+    assert len(belief_lines) == (len(rows) - len(scored)) + 4 * len(scored)
+    for name in ("last observation", "last go-to + taken", "constant"):
+        assert sum(f"|  | {name} |" in line for line in belief_lines) == len(scored), name
+    # success: a two-sided Fisher exact test between the trained arms, per decoding
+    tests = json.loads((out / "results.json").read_text())["success_tests"]
+    assert [t["decoding"] for t in tests] == DECODINGS
+    assert all(0 < t["fisher_p"] <= 1 and t["a_finished"] == t["b_finished"] == 2 for t in tests)
+    assert success.startswith("Success between the trained arms") and success.count("p = ") == len(DECODINGS)
+    if importlib.util.find_spec("matplotlib") is not None:
+        assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
 
     # a second call reuses every finished stage and writes the same rows
     again: list[str] = []
