@@ -2,10 +2,16 @@
 or, with `annotator="env"`, the env's true state writes (`evu_programs.export.grounded`).
 
 Each task is played on its expert path (`TextEnv.expert_actions`: ScienceWorld's gold path,
-ALFWorld's planner, VirtualHome's gold program) by an `AnnotatingProgram`, through the runner,
-into an ordinary run directory that exports like any other. Episodes where the expert path does
-not reach success (or that end in an error) are dropped from `episodes.jsonl` and counted, with
-their ids, in `annotation.json` beside it, which also records which annotator wrote the fields."""
+ALFWorld's planner or searching expert, VirtualHome's gold program) by an `AnnotatingProgram`,
+through the runner, into an ordinary run directory that exports like any other. Episodes where
+the expert path does not reach success (or that end in an error) are dropped from
+`episodes.jsonl` and counted, with their ids, in `annotation.json` beside it, which also records
+which annotator wrote the fields and what the kept paths show: the share of steps whose
+`verification` says "contradicted", and on ALFWorld the share of search steps and the mean number
+of receptacles reached before the first `take` (`evu_programs.envs.alfworld.expert.path_stats`).
+
+The env annotator plays ALFWorld's searching expert unless the env options say otherwise
+(`ENV_ANNOTATOR_OPTIONS`; `env_options={"expert": "planner"}` keeps the planner's path)."""
 
 from __future__ import annotations
 
@@ -15,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import dspy
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from evu_programs.envs.base import EnvSpec, Task
 from evu_programs.envs.registry import get_spec
@@ -32,7 +38,15 @@ from evu_programs.runs.config import RunConfig
 from evu_programs.runs.runner import run
 from evu_programs.runs.store import RunStore
 
-__all__ = ["annotate", "AnnotationResult", "ANNOTATION_FILE", "DROPPED", "ANNOTATORS"]
+__all__ = [
+    "annotate",
+    "AnnotationResult",
+    "ANNOTATION_FILE",
+    "DROPPED",
+    "ANNOTATORS",
+    "ENV_ANNOTATOR_OPTIONS",
+    "path_measures",
+]
 
 ANNOTATION_FILE = "annotation.json"
 DROPPED = {
@@ -45,6 +59,39 @@ ANNOTATORS = {
     "env": "expert actions (TextEnv.expert_actions), other fields written from the env's true state "
     "(no LM; evu_programs.export.grounded)",
 }
+#: Env options the env annotator plays under unless the caller sets them, per env: on ALFWorld
+#: the searching expert, which needs a belief (the planner knows where everything is).
+ENV_ANNOTATOR_OPTIONS: dict[str, dict[str, Any]] = {"alfworld": {"expert": "search"}}
+_SHARE_DIGITS = 4
+
+
+def path_measures(records: Sequence[EpisodeRecord], env: str) -> dict[str, float | None]:
+    """What the played paths show: `contradicted_share` (steps whose `verification` starts with
+    "contradicted", of the steps that have one; None without any), and on ALFWorld
+    `search_steps_share` (of all steps) and `mean_receptacles_before_first_take` (over episodes
+    with a `take`); None for other envs."""
+    steps = [s for r in records for s in r.trajectory]
+    verified = [s.fields["verification"] for s in steps if s.fields.get("verification")]
+    contradicted = sum(v.strip().lower().startswith("contradicted") for v in verified)
+    out: dict[str, float | None] = {
+        "contradicted_share": round(contradicted / len(verified), _SHARE_DIGITS) if verified else None,
+        "search_steps_share": None,
+        "mean_receptacles_before_first_take": None,
+    }
+    if env == "alfworld" and steps:
+        from evu_programs.envs.alfworld.expert import path_stats
+
+        stats = [
+            path_stats([s.action for s in r.trajectory], [s.valid for s in r.trajectory]) for r in records
+        ]
+        out["search_steps_share"] = round(sum(p.search_steps for p in stats) / len(steps), _SHARE_DIGITS)
+        before = [
+            p.receptacles_before_first_take for p in stats if p.receptacles_before_first_take is not None
+        ]
+        out["mean_receptacles_before_first_take"] = (
+            round(sum(before) / len(before), _SHARE_DIGITS) if before else None
+        )
+    return out
 
 
 class AnnotationResult(BaseModel):
@@ -55,6 +102,9 @@ class AnnotationResult(BaseModel):
     dropped: dict[str, list[str]]
     steps_missing_fields: int = 0
     annotator: str = "lm"
+    measures: dict[str, float | None] = Field(
+        default_factory=dict, description="`path_measures` of the kept episodes"
+    )
 
     @property
     def summary(self) -> dict[str, Any]:
@@ -66,6 +116,7 @@ class AnnotationResult(BaseModel):
             "dropped": {DROPPED[k]: len(v) for k, v in self.dropped.items()},
             "dropped_episodes": self.dropped,
             "steps_missing_fields": self.steps_missing_fields,
+            **self.measures,
         }
 
 
@@ -95,7 +146,9 @@ def annotate(
     `annotator="env"` writes those fields from the env's true state instead (ALFWorld,
     ScienceWorld, VirtualHome; see `evu_programs.export.grounded`): no LM is asked, `model` must
     be None, and the run records the model "env". Its transitions are never replayed from the
-    env cache (the state is read from the live env).
+    env cache (the state is read from the live env). On ALFWorld it plays the searching expert
+    (env option `expert=search`, with its default failure rate) unless `env_options` names
+    another (`{"expert": "planner"}`: the planner's path).
 
     `options` are `evu.run`'s (any `RunConfig` field: mode, history, max_steps, constrain,
     limit, split_file, workers, cache_dir, engine, ...). An expert path plays to its end, or
@@ -111,7 +164,8 @@ def annotate(
             raise EvuError("the env annotator asks no LM: leave out the model")
         env_facts(spec)  # an env without grounded facts is refused before anything starts
         writer, model = ENV_ANNOTATOR, NoLM(ENV_ANNOTATOR.name)
-        options = {**options, "env_cache": False}
+        env_options = {**ENV_ANNOTATOR_OPTIONS.get(spec.name, {}), **(options.get("env_options") or {})}
+        options = {**options, "env_cache": False, "env_options": env_options}
     run_options = {k: v for k, v in options.items() if k not in ProgramConfig.model_fields}
     lm = model if isinstance(model, dspy.BaseLM) else None
     if model is None and dspy.settings.lm is not None:
@@ -152,6 +206,7 @@ def annotate(
         dropped=dropped,
         steps_missing_fields=sum(bool(s.parse_error) for r in kept for s in r.trajectory),
         annotator=annotator,
+        measures=path_measures(kept, spec.name),
     )
     write_atomic(result.out / ANNOTATION_FILE, json.dumps(outcome.summary, indent=2) + "\n")
     return outcome

@@ -166,6 +166,59 @@ def test_alfworld_generated_game_annotates_in_chained_mode(tmp_path, monkeypatch
     assert exported.samples == 5 + 4 * (len(expert) - 1)  # estimate, verify, update, (plan), act
 
 
+@pytest.mark.alfworld
+def test_alfworld_env_annotation_plays_the_searching_expert_and_measures_it(tmp_path, monkeypatch):
+    """The env annotator's ALFWorld default is the searching expert with refused mistakes: every
+    refused step is verified as contradicted at the next step, beliefs stay true, and
+    annotation.json holds the measured shares; `expert=planner` keeps the planner's path."""
+    pytest.importorskip("alfworld")
+    from evu_programs.envs.alfworld import SPEC, generate_games
+    from evu_programs.envs.alfworld.expert import path_stats
+    from evu_programs.export.grounded import check_run, parse_belief
+
+    generate_games(tmp_path / "games", per_type=1, seed=11, split="train")
+    monkeypatch.setenv("ALFWORLD_DATA", str(tmp_path / "games"))
+    monkeypatch.setenv("EVU_CATALOGUE_DIR", str(tmp_path / "catalogue"))
+    tasks = SPEC.tasks("train")
+    result = evu.annotate("react+evu", env="alfworld", tasks=tasks, out=tmp_path / "ann", annotator="env")
+    assert len(result.kept) == len(tasks) and result.dropped == {}
+    manifest = json.loads((result.out / "manifest.json").read_text())
+    assert manifest["env_options"] == {"expert": "search"}
+    assert manifest["env_facts"]["expert"] == "search" and manifest["env_facts"]["expert_failure_rate"] > 0
+    steps = [s for r in result.kept for s in r.trajectory]
+    refused = 0
+    for record in result.kept:
+        trajectory = record.trajectory
+        assert record.success and trajectory[-1].valid
+        for step, after in zip(trajectory, trajectory[1:], strict=False):
+            verdict = after.fields["verification"]
+            assert verdict.startswith("contradicted" if not step.valid else "confirmed"), verdict
+            if not step.valid:
+                refused += 1
+                assert "Nothing happens." in verdict
+                held = {f.value for f in parse_belief(after.fields["belief_state"])[0] if f.key == "holding"}
+                if step.action.startswith("take "):  # the belief holds what the agent holds, not the wish
+                    assert step.action.split(" from ")[0][5:] not in held
+    assert refused > 0
+    check = check_run(result.out)
+    assert check.violations == [] and check.confirmed == check.stated > 0
+    notes = json.loads((result.out / "annotation.json").read_text())
+    assert notes["contradicted_share"] == round(refused / len(steps), 4)
+    assert 0.05 <= notes["contradicted_share"] <= 0.3
+    stats = [
+        path_stats([s.action for s in r.trajectory], [s.valid for s in r.trajectory]) for r in result.kept
+    ]
+    assert notes["search_steps_share"] == round(sum(p.search_steps for p in stats) / len(steps), 4) > 0
+    assert notes["mean_receptacles_before_first_take"] > 1
+
+    planned = evu.annotate("react+evu", env="alfworld", tasks=tasks[:2], out=tmp_path / "planner",
+                           annotator="env", env_options={"expert": "planner"})  # fmt: skip
+    notes = json.loads((planned.out / "annotation.json").read_text())
+    assert (notes["contradicted_share"], notes["search_steps_share"]) == (0.0, 0.0)
+    assert notes["mean_receptacles_before_first_take"] == 1.0
+    assert all(s.valid for r in planned.kept for s in r.trajectory)
+
+
 def test_a_copied_placeholder_is_no_annotation_and_is_not_exported(tmp_path):
     """Small models copy the format block (`Belief State: <belief_state>`); such a step counts as
     missing its field, and its sample is dropped from the export as unparsed."""

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from evu_programs.envs.alfworld._engine import make_engine
+from evu_programs.envs.alfworld.expert import ExpertPath, ExpertSettings, search_path
 from evu_programs.envs.alfworld.state import world_state_from_facts
 from evu_programs.envs.base import EpisodeStart, StepResult, Task
 from evu_programs.envs.state import WorldState
@@ -43,16 +44,20 @@ def _key(game: str) -> tuple[str, int]:
 class AlfworldEnv:
     """Plays ALFWorld games (`Task.data["game_file"]`) through the real engine.
 
-    One engine instance is reused across episodes. The expert is ALFWorld's PDDL planner
-    (fast-downward); `expert_actions` asks a second, private engine so that it never disturbs
-    the episode being played. Step limits are the program's job, not this class's.
+    One engine instance is reused across episodes. `expert` picks the expert (see
+    `evu_programs.envs.alfworld.expert`): ALFWorld's PDDL planner (fast-downward, the default) or
+    the searching expert that knows only what it has seen, with injected refused mistakes;
+    `expert_actions` plays it on a second, private engine so that it never disturbs the episode
+    being played. Step limits are the program's job, not this class's.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, expert: ExpertSettings | None = None) -> None:
+        self.expert = expert or ExpertSettings()
         self._engine: Any = None
         self._planner: Any = None
         self._state: Any = None
         self._plans: dict[tuple[str, int], list[str]] = {}  # (game file, mtime) -> planner's plan
+        self._paths: dict[tuple[str, int, str], ExpertPath] = {}  # (game, mtime, task id) -> search path
         self._score = 0.0
 
     @staticmethod
@@ -114,15 +119,38 @@ class AlfworldEnv:
         return world_state_from_facts(self._state["facts"])
 
     def expert_actions(self, task: Task) -> list[str]:
-        """The planner's solution from the task's start state (cached per game file)."""
+        """The expert's path from the task's start state (cached per game file): the planner's
+        solution, or the searching expert's path (`expert_path`); with a failure rate, injected
+        mistakes the engine refuses are part of it."""
+        if self.expert.kind == "search":
+            return self.expert_path(task).actions
         game = self._game_file(task)
         key = _key(game)
         if key not in self._plans:
-            if self._planner is None:
-                self._planner = make_engine()
-            self._planner.load(game)
-            self._plans[key] = list(self._planner.reset()["extra.expert_plan"])
-        return list(self._plans[key])
+            self._plans[key] = list(self._private(game).reset()["extra.expert_plan"])
+        plan = list(self._plans[key])
+        if self.expert.rate > 0:  # the planner's path with mistakes: played like a search path
+            return self.expert_path(task).actions
+        return plan
+
+    def expert_path(self, task: Task) -> ExpertPath:
+        """The expert's path for `task` with each step's role (cached per game file and task): the
+        searching expert's, or for `kind="planner"` the planner's steps with the same injected
+        mistakes."""
+        game = self._game_file(task)
+        key = (*_key(game), task.id)
+        if key not in self._paths:
+            engine = self._private(game)
+            omniscient = self.expert.kind == "planner"
+            self._paths[key] = search_path(engine, game, task.id, self.expert, omniscient=omniscient)
+        return self._paths[key]
+
+    def _private(self, game: str) -> Any:
+        """The private planner engine, with `game` loaded."""
+        if self._planner is None:
+            self._planner = make_engine()
+        self._planner.load(game)
+        return self._planner
 
     def close(self) -> None:
         """Release both engines."""

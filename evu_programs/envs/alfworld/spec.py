@@ -7,10 +7,10 @@ from pathlib import Path
 from typing import Any
 
 from evu_programs.envs.alfworld.env import NOTHING_HAPPENS, AlfworldEnv
+from evu_programs.envs.alfworld.expert import expert_settings
 from evu_programs.envs.alfworld.layout import SPLIT_DIRS
 from evu_programs.envs.alfworld.loader import DEFAULT_MAX_STEPS, load_split, load_split_file
 from evu_programs.envs.base import ActionTemplate, EnvSpec, Task
-from evu_programs.errors import EvuError
 
 __all__ = ["AlfworldSpec", "SPEC", "TASK_TYPE_SUMMARIES"]
 
@@ -44,15 +44,13 @@ class AlfworldSpec(EnvSpec):
         self.max_steps = max_steps
 
     def make_env(self, **options: Any) -> AlfworldEnv:
-        """A fresh engine-backed env; the engine starts on the first `reset`. No options yet."""
-        self.manifest_facts(**options)
-        return AlfworldEnv()
+        """A fresh engine-backed env; the engine starts on the first `reset`. Options: `expert`
+        (`planner` or `search`), `expert_failure_rate`, `expert_seed` (see `alfworld.expert`)."""
+        return AlfworldEnv(expert=expert_settings(options))
 
     def manifest_facts(self, **options: Any) -> dict[str, Any]:
-        """Nothing to record; refuses any option (the env takes none) before a run starts."""
-        if options:
-            raise EvuError(f"the alfworld env takes no options; got: {', '.join(sorted(options))}")
-        return {}
+        """The expert settings, defaults filled in; refuses a bad or unknown option in one line."""
+        return expert_settings(options).env_options()
 
     def tasks(self, split: str, split_file: Path | None = None) -> list[Task]:
         """Tasks of `split`, or those listed in `split_file` (see `loader.load_split_file`)."""
