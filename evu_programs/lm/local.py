@@ -15,6 +15,9 @@ llama.cpp's `grammar` request field.
 The server keeps llama.cpp's prompt cache on (a step's prompt shares its long prefix with the
 last one), serves usage counts (`prompt_tokens`, `completion_tokens`) with every response and
 logprobs when a call asks for them (`logprobs=True`, optionally `top_logprobs`).
+`warm_prompt_cache` fills its slot with the instructions prefix before the first episode: from
+a slot file in the run's cache dir when an earlier run saved one, else by processing it (and
+saving it there); see `evu_programs.lm.slots`.
 Threads: `EVU_LOCAL_THREADS` (default: all cores but one). Model: `EVU_LOCAL_MODEL` or the
 `name` argument (default `DEFAULT_LOCAL_MODEL`).
 """
@@ -23,13 +26,17 @@ from __future__ import annotations
 
 import atexit
 import os
+import shutil
+import sys
+import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from evu_programs.errors import MissingDependencyError, UnknownNameError
-from evu_programs.lm.local_models import LOCAL_MODELS, LocalModel, gguf_model
+from evu_programs.lm.local_models import LOCAL_MODELS, LocalModel, content_key, gguf_model
+from evu_programs.lm.slots import WarmResult, warm_prefix
 from evu_programs.settings import LOCAL_MODEL, LOCAL_THREADS, LOCAL_VERBOSITY
 
 if TYPE_CHECKING:
@@ -42,6 +49,7 @@ __all__ = [
     "shutdown_local_servers",
     "stop_local_server",
     "warm_prompt_cache",
+    "warm_instructions",
     "LOCAL_API_KEY",
 ]
 
@@ -54,6 +62,10 @@ class _Running:
     server: Any  # xllamacpp.Server
     url: str  # http://127.0.0.1:<port>
     pid: int
+    model: LocalModel
+    weights: Path
+    staging: Path  # the server's slot_save_path: slot files pass through it, private to this server
+    identity: dict[str, Any]  # what a saved slot must have been made with (`_identity`)
 
 
 _lock = threading.Lock()
@@ -101,10 +113,34 @@ def _threads() -> int:
     return max(1, (os.cpu_count() or 2) - 1)
 
 
+def _has_gpu(xlc: Any) -> bool:
+    """Whether llama.cpp sees a GPU (a discrete or integrated one) to offload layers to."""
+    try:
+        return any("GPU" in getattr(d.get("type"), "name", str(d.get("type"))) for d in xlc.get_device_info())
+    except Exception:  # an older binding without the call: keep llama.cpp's default
+        return True
+
+
+def _identity(model: LocalModel, weights: Path) -> dict[str, Any]:
+    """What a saved slot of `model` must have been made with: the weights' content, the chat
+    template, the llama.cpp build and the settings that shape the cache."""
+    from importlib import metadata
+
+    return {
+        "model": model.name,
+        "weights": content_key(weights),
+        "template": "<the file's own>" if model.jinja else model.chat_template,
+        "xllamacpp": metadata.version("xllamacpp"),
+        "n_ctx": model.n_ctx,
+        "n_parallel": 1,
+    }
+
+
 def _start(model: LocalModel) -> _Running:
     xlc = _import_xllamacpp()
+    weights = Path(_weights(model))
     params = xlc.CommonParams()
-    params.model.path = _weights(model)
+    params.model.path = str(weights)
     params.model_alias = model.name
     params.n_ctx = model.n_ctx
     params.n_parallel = 1  # one slot: the whole context for one request, the prompt cache kept
@@ -119,8 +155,25 @@ def _start(model: LocalModel) -> _Running:
     params.verbosity = LOCAL_VERBOSITY.get()
     params.cpuparams.n_threads = _threads()
     params.cpuparams_batch.n_threads = _threads()
-    server = xlc.Server(params)  # returns once the model is loaded and the port is bound
-    return _Running(server=server, url=str(server.listening_address).rstrip("/"), pid=os.getpid())
+    # llama.cpp's fit pass loads the model once more to size its layers and context for a GPU's
+    # memory: ~1.4 s of a 2.5 s start here (measured), spent for nothing without a GPU.
+    params.fit_params = _has_gpu(xlc)
+    staging = Path(tempfile.mkdtemp(prefix="evu-slots-"))
+    params.slot_save_path = f"{staging}{os.sep}"  # llama.cpp appends the file name to it as is
+    try:
+        server = xlc.Server(params)  # returns once the model is loaded and the port is bound
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return _Running(
+        server=server,
+        url=str(server.listening_address).rstrip("/"),
+        pid=os.getpid(),
+        model=model,
+        weights=weights,
+        staging=staging,
+        identity=_identity(model, weights),
+    )
 
 
 def local_server_url(name: str | LocalModel | None = None) -> str:
@@ -161,13 +214,51 @@ def gguf_lm(path: str | Path, **lm_kwargs: Any) -> dspy.LM:
     return local_lm(gguf_model(path), **lm_kwargs)
 
 
-def warm_prompt_cache(lm: Any, system: str) -> bool:
-    """Have the embedded server behind `lm` process `system` once (one generated token, outside
-    DSPy's cache), so the first real request finds that prefix in llama.cpp's prompt cache.
-    Returns False when `lm` is not an embedded model or the request failed (warming is optional)."""
+def _running_behind(lm: Any) -> _Running | None:
+    """The server this process started that `lm` (a `dspy.LM` of `local_lm`) talks to, if any."""
+    base = str(getattr(lm, "kwargs", {}).get("api_base") or "").removesuffix("/v1").rstrip("/")
+    with _lock:
+        for running in _servers.values():
+            if running.url == base and running.pid == os.getpid():
+                return running
+    return None
+
+
+def _run_cache_dir() -> Path | None:
+    """The DSPy disk cache's folder of this process (the run's `--cache-dir` once the run set it
+    up), or None when DSPy is not loaded or keeps no disk cache."""
+    cache = getattr(sys.modules.get("dspy"), "cache", None)
+    directory = getattr(getattr(cache, "disk_cache", None), "directory", None)
+    return Path(directory) if directory else None
+
+
+def warm_instructions(
+    lm: Any, system: str, cache_dir: str | Path | None = None, *, persist: bool = True
+) -> WarmResult | None:
+    """Fill the slot of the embedded server behind `lm` with the prefix every first prompt with
+    system message `system` starts with (`slots.warm_prefix`): restored from the slot file saved
+    in `cache_dir`'s `slots/` folder for the same model, template and prefix tokens, else
+    processed and saved there. `cache_dir` defaults to DSPy's disk cache folder (the run's);
+    `persist=False` processes the prefix and reads or writes no file. None when `lm` is not
+    served by this process; a failure is a `WarmResult`, never raised."""
+    running = _running_behind(lm)
+    if running is None:
+        return None
+    folder = None if not persist else Path(cache_dir) if cache_dir is not None else _run_cache_dir()
+    return warm_prefix(running.url, running.staging, running.identity, system, folder)
+
+
+def warm_prompt_cache(lm: Any, system: str, cache_dir: str | Path | None = None) -> bool:
+    """Have the embedded server behind `lm` hold `system`'s prefix in its prompt cache before the
+    first real request (`warm_instructions` when this process serves `lm`; otherwise one request
+    of one generated token, outside DSPy's cache). Returns False when `lm` is not an embedded
+    model or warming failed (warming is optional)."""
     import json
     import urllib.request
 
+    done = warm_instructions(lm, system, cache_dir)
+    if done is not None:
+        return done.how != "failed"
     base = str(getattr(lm, "kwargs", {}).get("api_base") or "")
     if not base.startswith("http://127.0.0.1"):
         return False
@@ -211,6 +302,7 @@ def stop_local_server(name: str | LocalModel) -> bool:
         del _servers[key]
     _confirm_loop(running)
     running.server = None  # dropping the last reference stops the server's loop and joins it
+    shutil.rmtree(running.staging, ignore_errors=True)
     return True
 
 
@@ -223,6 +315,7 @@ def shutdown_local_servers() -> None:
     for r in running:
         _confirm_loop(r)
         r.server = None  # dropping the last reference stops the server's loop and joins it
+        shutil.rmtree(r.staging, ignore_errors=True)
     running.clear()
 
 

@@ -41,6 +41,7 @@ __all__ = [
     "LOCAL_MODELS",
     "DEFAULT_LOCAL_MODEL",
     "GGUF_PREFIX",
+    "content_key",
     "gguf_model",
     "gguf_served_name",
     "locate_weights",
@@ -130,7 +131,7 @@ LOCAL_MODELS: dict[str, LocalModel] = {
 DEFAULT_LOCAL_MODEL: str = LOCAL_MODEL.default_value()
 
 
-def _content_key(path: Path) -> str:
+def content_key(path: Path) -> str:
     """A short hash naming one version of a GGUF file: its size, modification time and first and
     last MiB (rewriting a file changes at least its time; hashing gigabytes would cost seconds)."""
     import hashlib
@@ -145,10 +146,10 @@ def _content_key(path: Path) -> str:
 
 
 def gguf_served_name(path: str | Path) -> str:
-    """The name a GGUF file is served under, `gguf-<stem>-<12 hex digits>` (`_content_key`): the
+    """The name a GGUF file is served under, `gguf-<stem>-<12 hex digits>` (`content_key`): the
     LM's model string `openai/<name>` then keys DSPy's cache by these weights, not by a path."""
     file = Path(path)
-    return f"gguf-{file.stem}-{_content_key(file)}"
+    return f"gguf-{file.stem}-{content_key(file)}"
 
 
 def gguf_model(path: str | Path) -> LocalModel:
