@@ -45,6 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from evu_programs.envs.alfworld.layout import GAME_FILE, JSON_DIR, SPLIT_DIRS, TRAJ_FILE, data_root
 from evu_programs.envs.alfworld.state import world_state_from_facts
 from evu_programs.envs.state import ObjectState, WorldState
+from evu_programs.envs.text import normalise
 from evu_programs.errors import EvuError
 from evu_programs.fileio import write_atomic
 
@@ -546,7 +547,7 @@ def path_stats(actions: Sequence[str], valid: Sequence[bool]) -> PathStats:
     visit: list[int] = []  # indices of the current visit's go to / open
     used = False
     for i, (action, ok) in enumerate(zip(actions, valid, strict=True)):
-        text = " ".join(action.lower().split())
+        text = normalise(action)
         if not ok:
             out.refused_steps += 1
             continue
