@@ -71,13 +71,21 @@ def test_scienceworld_gold_episodes_equal_under_threads_and_ray(cluster, sw_spec
 
 
 def _kill_once(marker: Path):
-    """A responder that kills its own process on the first call anywhere (marker file), then plays on."""
+    """A responder that kills its own process on the first call anywhere, then plays on.
+
+    Exactly one process dies: the marker is created with O_EXCL, so of two actors that ask at
+    the same moment only the one that made the file kills itself. (A check-then-write here let
+    both die under load; a retry then sent to the second, dying actor failed twice.)"""
 
     def respond(messages):
-        if not marker.exists():
-            marker.write_text(str(os.getpid()))
-            os.kill(os.getpid(), signal.SIGKILL)
-        return reply_for(messages)
+        try:
+            fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return reply_for(messages)
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        os.kill(os.getpid(), signal.SIGKILL)
+        return reply_for(messages)  # not reached
 
     return respond
 
