@@ -11,7 +11,8 @@ where it is (`in X` / `on X`), `open` / `closed`, `on` / `off` (switched), or a 
 (`hot`, `clean`; `not hot` for its negation). `format_belief` writes this text from `Fact`s,
 `parse_belief` reads it back (also from a model's free-written belief: clauses it cannot read
 are returned apart), and `holds` says whether a fact is true in a state. Env-specific reading
-of the true state and of what the agent perceived lives in `envs/<env>/facts.py`."""
+of the true state, of the objects an observation names and of the facts it states lives in
+`envs/<env>/facts.py`."""
 
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ __all__ = [
     "holds",
     "find_objects",
     "named_in",
+    "listed",
 ]
 
 AGENT = "you"
@@ -200,6 +202,14 @@ def holds(fact: Fact, state: WorldState, progress: Sequence[str] = ()) -> bool:
     return any(_object_holds(fact, o) for o in find_objects(state, fact.subject))
 
 
+def listed(text: str) -> list[str]:
+    """The items of a listing as observations write it: 'a mug 1, an apple, and the key 2'
+    -> ['mug 1', 'apple', 'key 2'] ('nothing' -> [])."""
+    items = re.split(r",\s*(?:and\s+)?|\s+and\s+", (text or "").strip().rstrip("."))
+    out = [re.sub(r"^(?:an?|the|some)\s+", "", i.strip(), flags=re.IGNORECASE) for i in items]
+    return [i for i in out if i and i.lower() != "nothing"]
+
+
 def named_in(text: str, names: Iterable[str]) -> set[str]:
     """The names that occur in `text` as whole words, longest first, each span read once (so
     'orange juice' does not also count as 'orange')."""
@@ -218,8 +228,9 @@ class EnvFacts(Protocol):
     `envs/<env>/facts.py` has one; `evu_programs.export.grounded` keeps the registry)."""
 
     env: str
-    #: True: a belief lists every object perceived; False: only those the goal or the expert
-    #: path names (for envs whose rooms show dozens of objects at once).
+    #: True: a belief lists every object perceived; False: only those the goal or the agent's
+    #: own actions so far name, what it holds and where those are (for envs whose rooms show
+    #: dozens of objects at once; see `evu_programs.export.grounded.tracker`).
     lists_everything_seen: bool
 
     def truth(self, env: TextEnv) -> WorldState:
@@ -227,7 +238,16 @@ class EnvFacts(Protocol):
         ...
 
     def perceived(self, env: TextEnv, truth: WorldState, observation: str) -> set[str]:
-        """Names of the objects whose present state the agent perceives after `observation`."""
+        """Names of the objects of `truth` that `observation` names (what the agent has been
+        told about now; an object in view that the text does not name is not perceived)."""
+        ...
+
+    def stated(self, env: TextEnv, truth: WorldState, observation: str) -> list[Fact]:
+        """The object facts `observation` states in so many words: where a thing is (`in X` /
+        `on X`), open/closed, on/off, a property word. Read from the text, not from `truth`
+        (which only names the objects); the tracker keeps those that `truth` confirms. An
+        attribute the text does not state (a freezer's power, a lamp's `off` before anyone
+        switched it) is not a stated fact."""
         ...
 
     def expected(self, action: str, before: WorldState) -> list[Fact]:

@@ -1,8 +1,10 @@
 """The light env's facts, for grounded annotation and belief checks in tiny tests
 (see `evu_programs.envs.facts`; registered as env "light" in `evu_programs.export.grounded`).
 
-The truth is the env's own small state; the agent perceives what `look` lists: the objects and
-containers of its room, what open containers there hold, and what it carries."""
+The truth is the env's own small state. The agent perceives the objects an observation names and
+is told what it says about them: `look` (and arriving in a room) gives each thing of the room with
+its container's open/closed word and what open containers hold; `open`, `drop` and `put` say
+where things now are."""
 
 from __future__ import annotations
 
@@ -10,7 +12,7 @@ import re
 from typing import Any
 
 from evu_programs.envs.base import Task, TextEnv
-from evu_programs.envs.facts import AGENT, Fact
+from evu_programs.envs.facts import AGENT, Fact, listed, named_in
 from evu_programs.envs.state import ObjectState, WorldState
 from evu_programs.envs.text import normalise
 from evu_programs.errors import EvuError
@@ -25,6 +27,31 @@ _ACTIONS = [
     (re.compile(r"open (.+)"), lambda m, here: [Fact(m[1], "open", "open")]),
     (re.compile(r"put (.+) in (.+)"), lambda m, here: [Fact(m[1], "in", m[2])]),
 ]
+
+
+_LOOK = re.compile(r"You are in the (\w+)\. You see (.+?)\.?$")
+_ITEM = re.compile(r"(\w+)(?: \((open|closed)\))?(?: in the (\w+))?")
+_OPENED = re.compile(r"You open the (\w+)\. It holds (.+?)\.")
+_PLACED = re.compile(r"You (?:drop|put) the (\w+) in the (\w+)\.")
+
+
+def _read(observation: str) -> list[Fact]:
+    """The object facts a light-env observation states."""
+    out: list[Fact] = []
+    look = _LOOK.search(observation)
+    if look and look[2] != "nothing of note":
+        for item in listed(look[2]):
+            match = _ITEM.fullmatch(item)
+            if match:
+                out.append(Fact(match[1], "in", match[3] or look[1]))
+                if match[2]:
+                    out.append(Fact(match[1], "open", match[2]))
+    opened = _OPENED.search(observation)
+    if opened:
+        out.append(Fact(opened[1], "open", "open"))
+        out += [Fact(o, "in", opened[1]) for o in listed(opened[2])]
+    out += [Fact(m[1], "in", m[2]) for m in _PLACED.finditer(observation)]
+    return out
 
 
 def _state(env: TextEnv) -> tuple[Any, Task]:
@@ -54,9 +81,10 @@ class LightFacts:
         return WorldState(env="light", location=state.room, places=list(ROOMS), objects=objects)
 
     def perceived(self, env: TextEnv, truth: WorldState, observation: str) -> set[str]:
-        here = {o.name for o in truth.objects if o.room == truth.location and not o.held and o.parent is None}
-        opened = {o.name for o in truth.objects if o.name in here and o.open}
-        return here | {o.name for o in truth.objects if o.parent in opened} | set(truth.inventory)
+        return named_in(observation, {o.name for o in truth.objects})
+
+    def stated(self, env: TextEnv, truth: WorldState, observation: str) -> list[Fact]:
+        return _read(observation)
 
     def expected(self, action: str, before: WorldState) -> list[Fact]:
         text = normalise(action.strip(" ."))

@@ -219,3 +219,41 @@ def test_taking_from_a_closed_receptacle_is_contradicted(games):
     assert verdict.startswith(f"contradicted: expected holding: {taken}, but the env said 'Nothing happens.'")
     assert verdict.endswith("instead holding: nothing")
     assert fields[i + 1]["belief_state"] == fields[i]["belief_state"]
+
+
+def test_beliefs_are_said_and_do_not_see_the_future(games):
+    """Each belief states only what the observations so far said (a lamp seen on a table has
+    no on/off until it is switched, though the game has it off); cutting a path after step t
+    changes no field of steps 0..t but the plan; thoughts name no plan and no expected effect."""
+    from evu_programs.envs.facts import Fact
+    from evu_programs.export.grounded import ENV_ANNOTATOR, env_facts
+    from evu_programs.export.grounded.tracker import walk
+    from tests.export.test_grounded_text_only import (
+        assert_cut_changes_nothing,
+        assert_said_so_far,
+        assert_thoughts_look_ahead_nowhere,
+    )
+
+    _, tasks = games
+    spec = evu.get_spec("alfworld")
+    facts = env_facts(spec)
+    env = spec.make_env()
+    switched = 0
+    try:
+        for task in tasks:
+            actions = env.expert_actions(task)
+            moments = walk(facts, env, task, actions)
+            assert assert_said_so_far(moments, ENV_ANNOTATOR.write(spec, env, task, actions)) > len(actions)
+            assert_cut_changes_nothing(spec, env, task, actions, (2, len(actions) // 2))
+            assert_thoughts_look_ahead_nowhere(spec, env, task, actions)
+            for t, action in enumerate(actions[: len(moments) - 1]):
+                if action.startswith("use "):
+                    lamp = action[len("use ") :]
+                    said = [f for f in moments[t].belief if f.subject == lamp]
+                    assert next(o for o in moments[t].truth.objects if o.name == lamp).on is False
+                    assert said and all(f.key != "power" for f in said)  # seen, its switch unsaid
+                    assert Fact(lamp, "power", "on") in moments[t + 1].belief  # 'You turn on the ...'
+                    switched += 1
+    finally:
+        env.close()
+    assert switched >= 1  # the look-at-in-light game switches a lamp

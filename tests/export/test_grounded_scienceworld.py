@@ -44,15 +44,20 @@ def test_gold_paths_annotate_with_true_observed_beliefs(annotated, sw_spec, sw_t
             assert [c.origin for c in step.calls] == ["expert"]
             assert parse_belief(step.fields["belief_state"])[1] == []
     check = check_run(result.out, sw_spec)
-    assert check.steps == sum(r.steps for r in result.kept) and check.stated >= 2 * check.steps
+    assert check.steps == sum(r.steps for r in result.kept) and check.stated >= check.steps
     assert check.violations == [] and check.accuracy == 1.0 and check.unobserved == 0
-    # what the kitchen's 'look around' showed is believed afterwards, with its place and state
+    # the starting inventory (an orange) is never named, so no step claims to know the hands
+    assert not any("holding" in s.fields["belief_state"] for r in result.kept for s in r.trajectory)
+    # after the kitchen's 'look around' the goal's red box is believed where the text put it; the
+    # cupboard only once the agent has acted on it (not because the expert path will use it)
     found = result.kept[0].trajectory
     after_look = next(s for prev, s in zip(found, found[1:], strict=False) if prev.action == "look around")
     belief = after_look.fields["belief_state"]
-    assert "at: kitchen" in belief and "cupboard: in kitchen, closed" in belief
-    assert "done: focus on a non-living thing" in found[-1].fields["belief_state"]  # the engine's subgoal
-    assert "cupboard: in red box" in found[-1].fields["thought"]  # the last action's effect, foreseen
+    assert belief == "at: kitchen; red box: in kitchen" and after_look.action == "focus on cupboard"
+    last = found[-1].fields["belief_state"]
+    assert "cupboard: in kitchen, closed" in last  # 'The cupboard door is closed.', said by the look
+    assert "done: focus on a non-living thing" in last  # the engine's subgoal
+    assert all("of the plan" not in s.fields["thought"] for s in found)
 
 
 def test_shared_fields_are_the_same_in_every_variant_and_mode(annotated):
@@ -77,7 +82,7 @@ def test_belief_accuracy_of_an_ordinary_run(sw_spec, sw_tasks, tmp_path):
     task = sw_tasks[0]
     env = sw_spec.make_env()
     gold = env.expert_actions(task)
-    said = "holding: orange; picture: in kitchen"  # it starts with an orange; the picture is in the hallway
+    said = "picture: in hallway; picture: in kitchen"  # the first observation shows it in the hallway
     lm = ScriptedLM(gold_responder(gold, filler=lambda n: said if n == "belief_state" else "ok"))
     result = evu.run("react+dbi", env=sw_spec, tasks=[task], out=tmp_path / "run", model=lm,
                      cache_dir=tmp_path / "cache")  # fmt: skip

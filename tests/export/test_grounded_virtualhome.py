@@ -79,3 +79,32 @@ def test_a_belief_about_an_unseen_room_is_unobserved(annotated):
     assert (0, f"{on.subject}: in home office", "unobserved") in reasons
     assert (len(steps) - 1, f"{on.subject}: off", "false") in reasons
     assert check.unobserved == 1 and check.stated - check.confirmed == 1
+
+
+def test_beliefs_are_said_and_do_not_see_the_future(annotated):
+    """Each belief states only what the observations so far said (an object's state words in
+    brackets, a change sentence; a kind listed as `6 × drawing (e.g. drawing 4)` names only
+    drawing 4); cutting a path after step t changes no field of steps 0..t but the plan."""
+    from evu_programs.export.grounded import ENV_ANNOTATOR, env_facts
+    from evu_programs.export.grounded.tracker import walk
+    from tests.export.test_grounded_text_only import (
+        assert_cut_changes_nothing,
+        assert_said_so_far,
+        assert_thoughts_look_ahead_nowhere,
+    )
+
+    tasks, _ = annotated
+    spec = evu.get_spec("virtualhome")
+    facts = env_facts(spec)
+    env = spec.make_env()
+    try:
+        for task in tasks:
+            actions = env.expert_actions(task)
+            moments = walk(facts, env, task, actions)
+            assert assert_said_so_far(moments, ENV_ANNOTATOR.write(spec, env, task, actions)) > len(actions)
+            assert_cut_changes_nothing(spec, env, task, actions, (1, 3, len(actions) - 1))
+            assert_thoughts_look_ahead_nowhere(spec, env, task, actions)
+            for m in moments:  # only what a listing names is perceived
+                assert all(any(n in x.observation.lower() for x in moments[: m.t + 1]) for n in m.seen)
+    finally:
+        env.close()

@@ -1,10 +1,13 @@
 """ALFWorld's facts for grounded annotation and belief checks (see `evu_programs.envs.facts`).
 
 The true state is the game's PDDL facts (`AlfworldEnv.world_state`, which holds every object).
-The agent perceives the receptacle it stands at, what that receptacle holds when it is open or
-has no door (the engine lists exactly these on arrival and on opening), and what it carries.
-Progress phrases come from the game's `traj_data.json` (`task_type`, `pddl_params`): e.g. for a
-heat task `plate is hot` and `hot plate is in countertop`."""
+The agent perceives the objects an observation names. What it is told comes from the engine's
+sentences (its grammar file's feedback texts): `On the R, you see ...` / `In it, you see ...`
+(where things are), `The R is open` / `closed`, `You move the O to the R`, `You heat/cool/clean
+the O using the R` (`hot`, `cool`, `clean`), `You sliced the O`, `You turn on/off the O`. A lamp
+seen on a table has no on/off in the belief until it is switched. Progress phrases come from
+the game's `traj_data.json` (`task_type`, `pddl_params`): e.g. for a heat task `plate is hot`
+and `hot plate is in countertop`."""
 
 from __future__ import annotations
 
@@ -15,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from evu_programs.envs.base import Task, TextEnv
-from evu_programs.envs.facts import AGENT, Fact
+from evu_programs.envs.facts import AGENT, Fact, listed, named_in
 from evu_programs.envs.state import ObjectState, WorldState
 from evu_programs.envs.text import normalise
 from evu_programs.errors import EvuError
@@ -32,6 +35,38 @@ _ACTIONS = [
     (re.compile(r"(heat|cool|clean|slice) (.+) with (.+)"), lambda m: [Fact(m[2], "is", _VERBS[m[1]])]),
     (re.compile(r"(?:use|toggle) (.+)"), lambda m: [Fact(m[1], "power", "on")]),
 ]
+_SAID_VERBS = {"heat": "hot", "cool": "cool", "clean": "clean"}
+_SEE_ON = re.compile(r"(?:On|In) the ([^,.]+?), you see (.+?)\.(?:\s|$)")
+_SEE_IN = re.compile(r"The ([^.]+?) is open\. In it, you see (.+?)\.(?:\s|$)")
+_SAID = [
+    (re.compile(r"The ([^.]+?) is (open|closed)\."), lambda m: [Fact(m[1], "open", m[2])]),
+    (re.compile(r"You open the ([^.]+?)\."), lambda m: [Fact(m[1], "open", "open")]),
+    (re.compile(r"You close the ([^.]+?)\."), lambda m: [Fact(m[1], "open", "closed")]),
+    (
+        re.compile(r"You (?:move|put) the ([^.]+?) (?:to|in|on) the ([^.]+?)\."),
+        lambda m: [Fact(m[1], "in", m[2])],
+    ),
+    (
+        re.compile(r"You (heat|cool|clean) the ([^.]+?) using the [^.]+?\."),
+        lambda m: [Fact(m[2], "is", _SAID_VERBS[m[1]])],
+    ),
+    (re.compile(r"You sliced the ([^.]+?) with the [^.]+?\."), lambda m: [Fact(m[1], "is", "sliced")]),
+    (re.compile(r"You turn (on|off) the ([^.]+?)\."), lambda m: [Fact(m[2], "power", m[1])]),
+]
+
+
+def _read(observation: str) -> list[Fact]:
+    """The object facts an ALFWorld observation states, in the engine's own sentences."""
+    out: list[Fact] = []
+    for pattern in (_SEE_ON, _SEE_IN):
+        for match in pattern.finditer(observation):
+            out += [Fact(o, "in", match[1]) for o in listed(match[2])]
+    for pattern, said in _SAID:
+        for match in pattern.finditer(observation):
+            out += said(match)
+    return out
+
+
 _PROGRESS = {
     "pick_and_place_simple": ("{o} is in {p}",),
     "look_at_obj_in_light": ("holding {o}", "{t} is on"),
@@ -70,15 +105,10 @@ class AlfworldFacts:
         return read()
 
     def perceived(self, env: TextEnv, truth: WorldState, observation: str) -> set[str]:
-        here = truth.location
-        seen = set(truth.inventory)
-        if here is None:
-            return seen
-        seen.add(here)
-        holder = next((o for o in truth.objects if o.name == here), None)
-        if holder is None or holder.open is not False:
-            seen |= {o.name for o in truth.objects if o.parent == here and not o.held}
-        return seen
+        return named_in(observation, {o.name for o in truth.objects})
+
+    def stated(self, env: TextEnv, truth: WorldState, observation: str) -> list[Fact]:
+        return _read(observation)
 
     def expected(self, action: str, before: WorldState) -> list[Fact]:
         text = normalise(action)

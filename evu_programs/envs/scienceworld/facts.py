@@ -2,9 +2,13 @@
 
 The true state is the engine's object tree read in full (`full_world_state`: unlike the probes'
 `world_state`, what closed containers hold is included, so a fact about an apple seen in the
-fridge stays checkable once the fridge is shut). The agent perceives the objects of its room that
-an observation names (a `look around` names everything in view, with its container and its
-open/on state) and what it carries. Progress phrases are the engine's sequential subgoals marked
+fridge stays checkable once the fridge is shut). The agent perceives the objects of its room (and
+of its inventory) that an observation names. It is told: where a named thing is when the same
+observation names its holder or room (a `look around` names the room and every holder:
+`On the counter is: a bowl (containing a red apple)`), `The X door is open/closed` and
+`The X is now open/closed`, `a X, which is turned on/off` (or `activated`/`deactivated`) and
+`The X is now activated/...`. A freezer, whose text never says it runs, has no on/off in the
+belief. Progress phrases are the engine's sequential subgoals marked
 done (`get_goal_progress`), e.g. `focus on instrument`."""
 
 from __future__ import annotations
@@ -34,6 +38,15 @@ _ACTIONS = [
     (re.compile(r"(?:drop|put down) (.+)"), lambda m: [Fact(m[1], "in", _HERE)]),
 ]
 _HERE = "\x00here"  # where the agent acts, filled in by `expected`
+_POWER = {
+    "turned on": "on",
+    "activated": "on",
+    "on": "on",
+    "turned off": "off",
+    "deactivated": "off",
+    "off": "off",
+}
+_POWER_WORDS = "turned on|turned off|activated|deactivated|on|off"
 _SUBGOAL = re.compile(r"^\s*\d+\s+(true|false)\s+\S+\s+(.+?)\s*$")
 
 
@@ -64,6 +77,24 @@ def _bare(name: str) -> str:
     return _INVENTORY.sub("", name)
 
 
+def _said(name: str, observation: str) -> list[Fact]:
+    """The open/closed and on/off facts `observation` states about `name`."""
+    n = re.escape(name)
+    text = observation.lower()
+    out: list[Fact] = []
+    for pattern in (
+        rf"(?<![\w-])the {n} door is (open|closed)\b",
+        rf"(?<![\w-])the {n} is now (open|closed)\b",
+    ):
+        out += [Fact(name, "open", m[1]) for m in re.finditer(pattern, text)]
+    for pattern in (
+        rf"(?:^|[\s(])(?:an?|the) {n}, which is ({_POWER_WORDS})\b",
+        rf"(?<![\w-])the {n} is now ({_POWER_WORDS})\b",
+    ):
+        out += [Fact(name, "power", _POWER[m[1]]) for m in re.finditer(pattern, text)]
+    return out
+
+
 def _engine(env: TextEnv) -> Any:
     engine = getattr(env, "engine", None)
     if engine is None:
@@ -81,8 +112,20 @@ class ScienceWorldFacts:
         return full_world_state(_engine(env).getObjectTree())
 
     def perceived(self, env: TextEnv, truth: WorldState, observation: str) -> set[str]:
-        here = [o.name for o in truth.objects if o.room == truth.location and not o.held]
-        return named_in(observation, here) | set(truth.inventory)
+        here = [o.name for o in truth.objects if o.held or o.room == truth.location]
+        return named_in(observation, here)
+
+    def stated(self, env: TextEnv, truth: WorldState, observation: str) -> list[Fact]:
+        out: list[Fact] = []
+        named = self.perceived(env, truth, observation)
+        for obj in truth.objects:
+            if obj.name not in named:
+                continue
+            holder = obj.parent or obj.room
+            if not obj.held and holder and named_in(observation, {holder}):
+                out.append(Fact(obj.name, obj.relation if obj.parent else "in", holder))
+            out += _said(obj.name, observation)
+        return out
 
     def expected(self, action: str, before: WorldState) -> list[Fact]:
         text = normalise(action)

@@ -1,9 +1,13 @@
 """VirtualHome's facts for grounded annotation and belief checks (see `evu_programs.envs.facts`).
 
 The true state is the scene graph read in full (`world_state_from_graph` over every node, not
-only the visible ones). The agent perceives what the simulator's visibility helper shows it
-(`Episode.visible`: its room's objects outside closed containers) and what it holds, which is
-what the observations list. Progress phrases are the annotated node and edge goals that hold
+only the visible ones). The agent perceives the objects that the simulator's visibility helper
+shows it (`Episode.visible`: its room's objects outside closed containers) or that it holds, as
+far as an observation names them (a kind seen more than three times is listed as `6 × drawing
+(e.g. drawing 4)`: only drawing 4 is named). It is told what the observation's words say: an
+object's state words in brackets (`microwave (off, open)`, `mug (on table 2)`), that a thing
+listed without a place is in the agent's room, and the change sentences (`The computer 2 is
+now on.`, `The mug is now on the table 2.`). Progress phrases are the annotated node and edge goals that hold
 (in the words of `VirtualHomeEnv.conditions`, e.g. `computer 2 is on`); the goals derived from
 a program's final graph give none."""
 
@@ -14,7 +18,7 @@ from dataclasses import replace
 from typing import Any
 
 from evu_programs.envs.base import Task, TextEnv
-from evu_programs.envs.facts import AGENT, Fact
+from evu_programs.envs.facts import AGENT, Fact, named_in
 from evu_programs.envs.state import WorldState
 from evu_programs.envs.text import normalise
 from evu_programs.envs.virtualhome.observe import listable
@@ -33,6 +37,49 @@ _ACTIONS = [
     (re.compile(r"(?:switch|turn) on (.+)"), lambda m: [Fact(m[1], "power", "on")]),
     (re.compile(r"(?:switch|turn) off (.+)"), lambda m: [Fact(m[1], "power", "off")]),
 ]
+
+
+_STATE = {
+    "open": ("open", "open"),
+    "closed": ("open", "closed"),
+    "on": ("power", "on"),
+    "off": ("power", "off"),
+}
+_LISTS = re.compile(r"(?:You see|Next to you|You now see): ([^\n]*)")
+_NOW = re.compile(r"The (.+?) is now (.+?)\.(?:\s|$)")
+
+
+def _words(name: str, words: list[str]) -> list[Fact]:
+    """Facts from an object's state words: 'open', 'off', 'on table 2', 'in cupboard'."""
+    out = []
+    for word in words:
+        place = re.fullmatch(r"(on|in) (?:the )?(.+)", word)
+        if place:
+            out.append(Fact(name, place[1], place[2]))
+        elif word in _STATE:
+            key, value = _STATE[word]
+            out.append(Fact(name, key, value))
+    return out
+
+
+def _read(observation: str, names: set[str], room: str | None) -> list[Fact]:
+    """The object facts a VirtualHome observation states about `names` (`room`: the agent's,
+    when the observation names it)."""
+    out: list[Fact] = []
+    listings = " | ".join(m[1] for m in _LISTS.finditer(observation))
+    for name in sorted(names, key=len, reverse=True):
+        n = re.escape(name)
+        placed = False
+        for m in re.finditer(rf"(?<![\w-]){n}(?![\w-])(?: \(([^)]*)\))?", listings):
+            facts = _words(name, [w.strip() for w in (m[1] or "").split(",")])
+            placed = placed or any(f.key in ("in", "on") for f in facts)
+            out += facts
+        if not placed and room and named_in(listings, {name}):
+            out.append(Fact(name, "in", room))
+    for m in _NOW.finditer(observation):
+        if m[1] in names:
+            out += _words(m[1], [w.strip() for w in m[2].split(" and ")])
+    return out
 
 
 def _episode(env: TextEnv) -> Any:
@@ -55,7 +102,12 @@ class VirtualHomeFacts:
     def perceived(self, env: TextEnv, truth: WorldState, observation: str) -> set[str]:
         ep = _episode(env)
         ids = ep.visible | set(ep.now.held())
-        return {ep.scene.namer.label(i) for i in ids if listable(ep.now, i) and i != ep.now.character}
+        shown = {ep.scene.namer.label(i) for i in ids if listable(ep.now, i) and i != ep.now.character}
+        return named_in(observation, shown)
+
+    def stated(self, env: TextEnv, truth: WorldState, observation: str) -> list[Fact]:
+        here = truth.location if truth.location and named_in(observation, {truth.location}) else None
+        return _read(observation, self.perceived(env, truth, observation), here)
 
     def expected(self, action: str, before: WorldState) -> list[Fact]:
         text = normalise(action)
