@@ -27,6 +27,7 @@ from evu_programs.envs.base import EnvSpec, Task
 from evu_programs.envs.registry import get_spec
 from evu_programs.errors import EvuError, UnknownNameError
 from evu_programs.export.grounded import ENV_ANNOTATOR, NoLM, env_facts
+from evu_programs.export.grounded.filler import with_filler
 from evu_programs.fileio import write_atomic
 from evu_programs.lm.configure import describe_lm
 from evu_programs.program.annotate import AnnotatingProgram
@@ -163,7 +164,7 @@ def annotate(
         if model is not None:
             raise EvuError("the env annotator asks no LM: leave out the model")
         env_facts(spec)  # an env without grounded facts is refused before anything starts
-        writer, model = ENV_ANNOTATOR, NoLM(ENV_ANNOTATOR.name)
+        writer, model = with_filler(ENV_ANNOTATOR), NoLM(ENV_ANNOTATOR.name)  # + react+filler's field
         env_options = {**ENV_ANNOTATOR_OPTIONS.get(spec.name, {}), **(options.get("env_options") or {})}
         options = {**options, "env_cache": False, "env_options": env_options}
     run_options = {k: v for k, v in options.items() if k not in ProgramConfig.model_fields}

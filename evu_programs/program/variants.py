@@ -8,6 +8,7 @@ in a new process."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 import evu_programs.signatures as sig
 from evu_programs.errors import EvuError, UnknownNameError
 from evu_programs.program.steps import Step, rename_output
+from evu_programs.signatures.filler import Filler
 
 __all__ = [
     "Variant",
@@ -28,6 +30,10 @@ __all__ = [
     "custom_variant",
     "VariantInfo",
     "variant_info",
+    "CONTEXTS",
+    "CONTROLS",
+    "controls",
+    "split_context",
 ]
 
 #: Display labels and order of base policies; interventions: label and colour, in display order.
@@ -39,11 +45,21 @@ INTERVENTION_STYLE: dict[str, tuple[str, str]] = {
     "reflact": ("ReflAct", "#e6b35c"),
     "vagen": ("VAGEN", "#9c7fc4"),
     "multi-reflection": ("Multi-Refl.", "#7fb88f"),
+    "filler": ("Filler", "#b0a58f"),
     "evu": ("EVU", "#c8453a"),
 }
 _OTHER_COLOUR = "#555555"
 
 MULTI_REFLECTION_ROUNDS = 3
+
+#: Context settings a variant name may end with (`react+evu@interleaved`): the context every step
+#: sees, whatever the variant's own steps would give it. `belief`: the goal, the last actions
+#: numbered, the previous belief ("none yet" for a variant that writes none) and the observation;
+#: `interleaved`: the last turns with their base-policy reasoning, action and result.
+CONTEXTS: dict[str, str] = {
+    "belief": "goal, numbered past actions, the previous belief and the observation",
+    "interleaved": "goal, the past turns (reasoning, action, result) and the observation",
+}
 
 
 @dataclass(frozen=True)
@@ -56,6 +72,7 @@ class Variant:
     label: str | None = None
     colour: str | None = None
     baseline: str | None = None
+    context: str | None = None  # a key of CONTEXTS, or None: the context its steps give it
 
     def __post_init__(self) -> None:
         outputs = [o for s in self.steps for o in s.outputs]
@@ -65,6 +82,8 @@ class Variant:
             raise ValueError(f"variant {self.name!r}: the last field written must be 'action'")
         if len({s.name for s in self.steps}) != len(self.steps):
             raise ValueError(f"variant {self.name!r}: step names must be unique")
+        if self.context is not None and self.context not in CONTEXTS:
+            raise ValueError(f"variant {self.name!r}: context must be one of {', '.join(CONTEXTS)}")
 
     @property
     def steps(self) -> tuple[Step, ...]:
@@ -85,7 +104,10 @@ class Variant:
 
     @property
     def keeps_belief(self) -> bool:
-        """A belief state replaces the raw observation history in the context."""
+        """A belief state replaces the raw observation history in the context: as the steps
+        declare, unless the variant's `context` setting says which context it sees."""
+        if self.context is not None:
+            return self.context == "belief"
         return "previous_belief" in self.carried
 
     @property
@@ -137,6 +159,14 @@ INTERVENTIONS: dict[str, Callable[[], tuple[Step, ...]]] = {
     "multi-reflection": _multi_reflection,
 }
 
+#: Control variants outside the paper's grid (not combined with every base, not in `variants()`):
+#: name -> (base policy, intervention steps). `react+filler`, the length-matched control of the
+#: SFT comparison: a neutral field that says nothing about the state, written by the env
+#: annotator at EVU's mean length (`evu_programs.export.grounded.filler`).
+CONTROLS: dict[str, tuple[str, Callable[[], tuple[Step, ...]]]] = {
+    "react+filler": ("react", lambda: (Step("pad", Filler),)),
+}
+
 _CUSTOM: dict[str, Variant] = {}
 
 
@@ -160,6 +190,11 @@ def variants() -> list[str]:
     return names + sorted(_CUSTOM)
 
 
+def controls() -> list[str]:
+    """The control variants' names (`CONTROLS`), reachable by name like any variant."""
+    return list(CONTROLS)
+
+
 def _from_import_path(path: str) -> Variant:
     module, _, attr = path.strip().partition(":")
     try:
@@ -175,17 +210,33 @@ def _from_import_path(path: str) -> Variant:
     return found
 
 
+def split_context(name: str) -> tuple[str, str | None]:
+    """(`name` without its context setting, the setting or None): `react+evu@interleaved` ->
+    (`react+evu`, `interleaved`)."""
+    key, at, context = name.strip().lower().partition("@")
+    return key, (context if at else None)
+
+
 def get_variant(name: str) -> Variant:
     """The variant called `name`, or the `Variant` at import path `pkg.module:attr`; an unknown
-    name raises `UnknownNameError` listing the valid ones."""
+    name raises `UnknownNameError` listing the valid ones. A name may end with `@<context>` (a
+    key of `CONTEXTS`): the same steps, seeing that context (`react@belief`,
+    `react+evu@interleaved`), so two arms can be given the same context."""
     if ":" in name:
         return _from_import_path(name)
-    key = name.strip().lower()
+    key, context = split_context(name)
+    if context is not None:
+        if context not in CONTEXTS:
+            raise UnknownNameError("variant context", context, CONTEXTS)
+        return dataclasses.replace(get_variant(key), name=f"{key}@{context}", context=context)
     if key in _CUSTOM:
         return _CUSTOM[key]
+    if key in CONTROLS:
+        base_name, steps = CONTROLS[key]
+        return Variant(key, base=BASES[base_name](), intervention=steps())
     base, _, intervention = key.partition("+")
     if base not in BASES or (intervention and intervention not in INTERVENTIONS):
-        raise UnknownNameError("variant", name, variants())
+        raise UnknownNameError("variant", name, variants() + controls())
     return Variant(
         key, base=BASES[base](), intervention=INTERVENTIONS[intervention]() if intervention else ()
     )
@@ -194,7 +245,7 @@ def get_variant(name: str) -> Variant:
 def register_variant(variant: Variant, *, replace: bool = False) -> Variant:
     """Make a user-built variant reachable by name (e.g. from `evu run --variant`)."""
     key = variant.name.strip().lower()
-    if not replace and (key in _CUSTOM or key in variants()):
+    if not replace and (key in _CUSTOM or key in variants() or key in CONTROLS):
         raise ValueError(f"variant {variant.name!r} is already registered")
     _CUSTOM[key] = variant
     return variant
@@ -243,13 +294,14 @@ def variant_info(variant: str | Variant) -> VariantInfo:
         key = variant.strip().lower()
         variant = _CUSTOM.get(key, variant)
     name = variant.name if isinstance(variant, Variant) else variant.strip().lower()
-    base, _, intervention = name.partition("+")
+    steps_name, context = split_context(name)
+    base, _, intervention = steps_name.partition("+")
     base_order = list(BASE_LABELS).index(base) if base in BASE_LABELS else len(BASE_LABELS)
     known = intervention in INTERVENTION_STYLE
     i_label, i_colour = INTERVENTION_STYLE.get(intervention, (intervention, _OTHER_COLOUR))
     i_order = list(INTERVENTION_STYLE).index(intervention) if known else len(INTERVENTION_STYLE)
     b_label = BASE_LABELS.get(base, base)
-    label = b_label + (f"+{i_label}" if intervention else "")
+    label = b_label + (f"+{i_label}" if intervention else "") + (f" @{context}" if context else "")
     baseline = base if intervention else None
     if isinstance(variant, Variant):
         label, i_colour = variant.label or label, variant.colour or i_colour
@@ -263,5 +315,5 @@ def variant_info(variant: str | Variant) -> VariantInfo:
         intervention_label=i_label,
         colour=i_colour,
         baseline=baseline,
-        order=(base_order, base, i_order, intervention),
+        order=(base_order, base, i_order, intervention + (f"@{context}" if context else "")),
     )
