@@ -25,6 +25,7 @@ from pydantic import BaseModel, Field
 
 from evu_programs.envs.base import EnvSpec, Task
 from evu_programs.envs.registry import get_spec
+from evu_programs.envs.scienceworld.expert import DEFAULT_FAILURE_RATE as SW_FAILURE_RATE
 from evu_programs.errors import EvuError, UnknownNameError
 from evu_programs.export.grounded import ENV_ANNOTATOR, NoLM, env_facts
 from evu_programs.export.grounded.filler import with_filler
@@ -61,8 +62,12 @@ ANNOTATORS = {
     "(no LM; evu_programs.export.grounded)",
 }
 #: Env options the env annotator plays under unless the caller sets them, per env: on ALFWorld
-#: the searching expert, which needs a belief (the planner knows where everything is).
-ENV_ANNOTATOR_OPTIONS: dict[str, dict[str, Any]] = {"alfworld": {"expert": "search"}}
+#: the searching expert, which needs a belief (the planner knows where everything is); on
+#: ScienceWorld the gold path with refused mistakes (`envs.scienceworld.expert`).
+ENV_ANNOTATOR_OPTIONS: dict[str, dict[str, Any]] = {
+    "alfworld": {"expert": "search"},
+    "scienceworld": {"expert_failure_rate": SW_FAILURE_RATE},  # gold, with refused mistakes
+}
 _SHARE_DIGITS = 4
 
 

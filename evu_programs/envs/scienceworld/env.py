@@ -31,9 +31,20 @@ class ScienceWorldTextEnv:
     trades its engine for the spare). A background load also takes the task's first look, so the
     reset then makes no call to the JVM at all."""
 
-    def __init__(self, jvm_heap: str | None = "384m", simplification: str = SIMPLIFICATION):
+    def __init__(
+        self,
+        jvm_heap: str | None = "384m",
+        simplification: str = SIMPLIFICATION,
+        expert_failure_rate: float = 0.0,
+        expert_seed: int = 0,
+    ):
+        from evu_programs.envs.scienceworld.expert import expert_settings
+
         self.jvm_heap = jvm_heap
         self.simplification = simplification
+        self.expert = expert_settings(
+            {"expert_failure_rate": expert_failure_rate, "expert_seed": expert_seed}
+        )
         self._engine: Any = None  # scienceworld's ScienceWorldEnv (untyped)
         self._fresh: LoadKey | None = None  # the task loaded and not stepped since, if any
         self._score = 0.0
@@ -100,9 +111,18 @@ class ScienceWorldTextEnv:
         return world_state_from_tree(self.engine.getObjectTree())
 
     def expert_actions(self, task: Task) -> list[str]:
-        """The engine's gold path (reloads the task; call reset() afterwards)."""
+        """The engine's gold path, with the expert's refused mistakes when its failure rate is
+        above 0 (`scienceworld.expert`; played here to check each is refused). Reloads the task;
+        call reset() afterwards."""
+        from evu_programs.envs.scienceworld.expert import failing_path
+
         self._load(self._key(task), gold=True)  # leaves the task's start state loaded
-        return list(self.engine.get_gold_action_sequence())
+        gold = list(self.engine.get_gold_action_sequence())
+        if self.expert.failure_rate <= 0:
+            return gold
+        path = failing_path(self, task, gold, self.expert)
+        self._fresh = None  # played: the next reset loads the task again
+        return path
 
     def close(self) -> None:
         """Close the engine, and its JVM with its last engine (idempotent)."""

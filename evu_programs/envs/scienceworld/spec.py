@@ -163,7 +163,7 @@ class _Catalogue:
 #: Tasks per worker from which a run starts a spare engine (see `ScienceWorldSpec.prestart`).
 SPARE_AFTER = 4
 #: The options `make_env` passes on to `ScienceWorldTextEnv` (`--env-option KEY=VALUE`).
-ENV_OPTIONS = ("jvm_heap", "simplification")
+ENV_OPTIONS = ("jvm_heap", "simplification", "expert_failure_rate", "expert_seed")
 
 
 class ScienceWorldSpec(EnvSpec):
@@ -184,7 +184,8 @@ class ScienceWorldSpec(EnvSpec):
 
     def make_env(self, **options: Any):
         """An env whose JVM is taken, at its first reset, from the background starts (`prestart`).
-        Options: `jvm_heap` (e.g. "384m") and `simplification` (ScienceWorld's simplification string)."""
+        Options: `jvm_heap` (e.g. "384m"), `simplification` (ScienceWorld's simplification string),
+        and the expert's `expert_failure_rate` and `expert_seed` (`scienceworld.expert`)."""
         self.manifest_facts(**options)
         check_java()
         from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv
@@ -199,7 +200,10 @@ class ScienceWorldSpec(EnvSpec):
             raise EvuError(
                 f"unknown scienceworld env option(s): {', '.join(unknown)}; valid: {', '.join(ENV_OPTIONS)}"
             )
-        return {}
+        from evu_programs.envs.scienceworld.expert import expert_settings
+
+        settings = expert_settings(options)  # a bad value is refused here, before any JVM starts
+        return settings.env_options() if settings.failure_rate else {}
 
     def prestart(self, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
         """Queue `n` JVM starts in the background, the i-th loading `tasks[i]` once started,
