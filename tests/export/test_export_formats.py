@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 from pathlib import Path
 
@@ -12,7 +11,13 @@ import pytest
 import evu_programs as evu
 from evu_programs.export import FORMATS
 
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+@pytest.fixture(autouse=True)
+def _offline_hub(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tokenizers load from local folders only, for these tests alone (not the whole run)."""
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+
+
 datasets = pytest.importorskip("datasets")
 
 SUFFIX = {"messages": ".jsonl", "prompt-completion": ".jsonl", "sharegpt": ".json", "verl": ".parquet"}

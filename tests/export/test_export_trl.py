@@ -6,14 +6,19 @@ chat template of SmolLM2 that TRL ships, and the model is a tiny random Llama.""
 
 from __future__ import annotations
 
-import os
 from importlib import resources
 
 import pytest
 
 import evu_programs as evu
 
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+@pytest.fixture(autouse=True)
+def _offline_hub(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Tokenizers load from local folders only, for these tests alone (not the whole run)."""
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+
+
 trl = pytest.importorskip("trl", reason="needs the train extra")
 datasets = pytest.importorskip("datasets")
 

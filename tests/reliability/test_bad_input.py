@@ -129,7 +129,7 @@ def test_malformed_bench_config(tmp_path):
     config = tmp_path / "grid.toml"
     config.write_text("[grid\nvariants = ")
     done = evu_in_process("bench", str(config), "--out", str(tmp_path / "bench"), env=KEY)
-    refused(done, "")
+    refused(done, f"{config}: not valid TOML")
 
 
 def test_malformed_program_file(tmp_path):
@@ -138,4 +138,4 @@ def test_malformed_program_file(tmp_path):
     done = evu_in_process(
         "run", "--out", str(tmp_path / "run"), "--program", str(program), "--limit", "1", env=KEY
     )
-    refused(done, "")
+    refused(done, f"cannot read program file {program}")
