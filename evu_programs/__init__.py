@@ -11,7 +11,9 @@ import os
 # LiteLLM must not fetch its cost map over the network (a process doing so was seen to abort).
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from evu_programs.util.lazy import lazy_attributes
 
 #: Where each public name lives. Nothing is imported until a name is first used, so
 #: `import evu_programs` costs milliseconds: a caller (the CLI) can start slow engines (JVMs)
@@ -79,19 +81,7 @@ def _load_shadowed_subpackages() -> None:
 _load_shadowed_subpackages()
 
 
-def __getattr__(name: str) -> Any:
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module 'evu_programs' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(home), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, _HOMES, __all__)
 
 
 # For type checkers and IDEs: the names of `_HOMES`, imported eagerly (tests/test_facades.py checks

@@ -9,7 +9,9 @@ it must stay cheap. No public name here is also a submodule's name, so loading a
 binds over one of them.
 """
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from evu_programs.util.lazy import lazy_attributes
 
 #: Where each public name lives.
 _HOMES = {
@@ -29,15 +31,7 @@ _HOMES = {
 __all__ = list(_HOMES)
 
 
-def __getattr__(name: str) -> Any:
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module 'evu_programs.export' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(home), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_attributes(__name__, _HOMES, __all__)
 
 
 if TYPE_CHECKING:  # the same names for type checkers and IDEs (tests/test_facades.py compares them)

@@ -10,6 +10,7 @@ from evu_programs.train.data import FORMATS, SFTData, read_sft_data
 from evu_programs.train.grpo_config import GRPOSettings
 from evu_programs.train.precision import PRECISIONS, PrecisionChoice, native_bf16, resolve_precision
 from evu_programs.train.sft import TrainConfig, TrainResult, build_trainer, train_sft
+from evu_programs.util.lazy import lazy_attributes
 
 __all__ = [
     "BASE_MODELS",
@@ -31,12 +32,7 @@ __all__ = [
     "train_sft",
 ]
 
-_LAZY = {"GRPOPoint", "GRPOResult", "train_grpo"}  # the GRPO loop imports DSPy and the program
-
-
-def __getattr__(name: str) -> object:
-    if name in _LAZY:
-        from evu_programs.train import grpo
-
-        return getattr(grpo, name)
-    raise AttributeError(f"module 'evu_programs.train' has no attribute {name!r}")
+# the GRPO loop imports DSPy and the program: loaded on first use
+__getattr__, __dir__ = lazy_attributes(
+    __name__, dict.fromkeys(("GRPOPoint", "GRPOResult", "train_grpo"), "evu_programs.train.grpo"), __all__
+)

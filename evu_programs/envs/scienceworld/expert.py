@@ -20,15 +20,22 @@ import hashlib
 import random
 import re
 from collections.abc import Iterator, Sequence
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from evu_programs.envs.base import Task
+from evu_programs.envs.base import EpisodeStart, StepResult, Task
+from evu_programs.envs.state import WorldState
 from evu_programs.errors import EvuError
 
-if TYPE_CHECKING:
-    from evu_programs.envs.scienceworld.env import ScienceWorldTextEnv
+
+class _Engine(Protocol):
+    """What the expert plays on (`ScienceWorldTextEnv`)."""
+
+    def reset(self, task: Task) -> EpisodeStart: ...
+    def step(self, action: str) -> StepResult: ...
+    def world_state(self) -> WorldState: ...
+
 
 __all__ = ["ExpertSettings", "DEFAULT_FAILURE_RATE", "EXPERT_OPTIONS", "failing_path", "expert_settings"]
 
@@ -73,9 +80,7 @@ def _rng(settings: ExpertSettings, task: Task) -> random.Random:
     return random.Random(int.from_bytes(digest[:8], "big"))
 
 
-def _candidates(
-    env: ScienceWorldTextEnv, later: Sequence[str], seen: str, rng: random.Random
-) -> Iterator[str]:
+def _candidates(env: _Engine, later: Sequence[str], seen: str, rng: random.Random) -> Iterator[str]:
     """Mistakes to try now, most likely refused first, in a seeded order."""
     state = env.world_state()
     here = state.location
@@ -99,9 +104,7 @@ def _candidates(
         yield from group
 
 
-def failing_path(
-    env: ScienceWorldTextEnv, task: Task, gold: Sequence[str], settings: ExpertSettings
-) -> list[str]:
+def failing_path(env: _Engine, task: Task, gold: Sequence[str], settings: ExpertSettings) -> list[str]:
     """The gold path of `task` with refused mistakes inserted at `settings.failure_rate`, played
     on `env` (left mid-episode: reset it before playing). Gold alone when the rate is 0."""
     if settings.failure_rate <= 0 or not gold:
