@@ -6,13 +6,14 @@ outputs of earlier steps."""
 
 from .belief import DirectBelief, Estimate, LookAhead, Reflect, RestateObservation, Update, Verify
 from .context import CONTEXT_FIELDS, TurnContext
-from .policy import Act, Plan, Think
+from .policy import Act, InternalState, Plan, Think
 
 __all__ = [
     "Act",
     "CONTEXT_FIELDS",
     "DirectBelief",
     "Estimate",
+    "InternalState",
     "LookAhead",
     "Plan",
     "Reflect",

@@ -19,6 +19,10 @@ class TurnContext(dspy.Signature):
     previous_belief: str = dspy.InputField(
         desc="The belief state written at the previous step ('none yet' at the start)."
     )
+    previous_internal_state: str = dspy.InputField(
+        desc="The internal state written at the previous step, all that is kept of the episode "
+        "('none yet' at the start)."
+    )
     plan: str = dspy.InputField(desc="The plan written at the first step.")
     valid_actions: str = dspy.InputField(desc="The actions the environment accepts now, one per line.")
     observation: str = dspy.InputField(desc="What the environment reported after the previous action.")

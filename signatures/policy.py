@@ -21,3 +21,14 @@ class Act(dspy.Signature):
     action: str = dspy.OutputField(
         desc="Exactly one action, written as the environment expects it, with no other text."
     )
+
+
+class InternalState(dspy.Signature):
+    """Rewrite your one internal state from the previous one and the new observation: it is all
+    you will remember of this episode, so fold in what the observation taught you and decide
+    what comes next. No earlier turns are shown."""
+
+    internal_state: str = dspy.OutputField(
+        desc="A compact note that merges memory and reasoning: where you are, what you hold, what "
+        "you have found and where, what is already done, and the next move with its reason."
+    )

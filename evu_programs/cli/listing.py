@@ -6,10 +6,11 @@ __all__ = ["variants_command", "envs_command"]
 
 
 def variants_command() -> None:
-    """List every variant name."""
-    from evu_programs.program.variants import variants
+    """List every variant name: the paper's grid (and registered ones), then the variants
+    outside it (the MEM1 baseline, the SFT comparison's controls)."""
+    from evu_programs.program.variants import controls, variants
 
-    print("\n".join(variants()))
+    print("\n".join([*variants(), *controls()]))
 
 
 def envs_command() -> None:

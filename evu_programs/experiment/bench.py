@@ -39,7 +39,7 @@ class BenchConfig(BaseModel):
 
     name: str
     title: str = ""
-    kind: Literal["table1", "ablation", "table2"] = Field(
+    kind: Literal["table1", "ablation", "table2", "mem1"] = Field(
         default="table1", description="Which paper artefact the grid reproduces (shown in the report)."
     )
     envs: list[str]
@@ -124,6 +124,7 @@ _KIND_TEXT = {
     "table1": "the paper's Table 1",
     "ablation": "the paper's Fig. 6 ablation",
     "table2": "the paper's Table 2",
+    "mem1": "the paper's appendix comparison with the MEM1 baseline",
 }
 
 

@@ -65,14 +65,20 @@ class EvuProgram(dspy.Module):
         mode, strict_estimate = config.mode, config.strict_estimate
         self._templates = [a.template for a in spec.action_templates()]
         lists = spec.lists_valid_actions
+        kept = {
+            "keeps_history": variant.keeps_history,
+            "keeps_state": "previous_internal_state" in variant.carried,
+        }
         if mode == "fused":
-            later = context_fields(variant.keeps_belief, variant.plans, first=False, lists_actions=lists)
+            later = context_fields(
+                variant.keeps_belief, variant.plans, first=False, lists_actions=lists, **kept
+            )
             self.decide = dspy.Predict(fuse(variant.steps_at(False), later, "", "Decide"))
             if variant.plans:
-                first = context_fields(variant.keeps_belief, True, first=True, lists_actions=lists)
+                first = context_fields(variant.keeps_belief, True, first=True, lists_actions=lists, **kept)
                 self.decide_first = dspy.Predict(fuse(variant.steps, first, "", "DecideFirst"))
         else:
-            inputs = context_fields(variant.keeps_belief, False, first=True, lists_actions=lists)
+            inputs = context_fields(variant.keeps_belief, False, first=True, lists_actions=lists, **kept)
             for step, signature in zip(
                 variant.steps, chain(variant.steps, inputs, "", strict_estimate), strict=True
             ):

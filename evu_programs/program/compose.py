@@ -15,11 +15,22 @@ from evu_programs.signatures import TurnContext
 __all__ = ["context_fields", "fuse", "chain", "step_guide"]
 
 
-def context_fields(keeps_belief: bool, plans: bool, first: bool, lists_actions: bool) -> list[str]:
-    """The context inputs a variant's prompt holds at a first or later env step."""
-    names = ["goal", "history", "previous_action"]
+def context_fields(
+    keeps_belief: bool,
+    plans: bool,
+    first: bool,
+    lists_actions: bool,
+    *,
+    keeps_history: bool = True,
+    keeps_state: bool = False,
+) -> list[str]:
+    """The context inputs a variant's prompt holds at a first or later env step (`keeps_state`:
+    the previous internal state, MEM1's; `keeps_history=False`: no earlier turns)."""
+    names = ["goal", "history", "previous_action"] if keeps_history else ["goal", "previous_action"]
     if keeps_belief:
         names.append("previous_belief")
+    if keeps_state:
+        names.append("previous_internal_state")
     if plans and not first:
         names.append("plan")
     if lists_actions:

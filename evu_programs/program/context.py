@@ -2,7 +2,9 @@
 
 Belief variants see the goal, the last k actions, the previous belief and the new
 observation (the belief replaces the raw history); plain variants see the last k turns
-interleaved (their reasoning, action and what followed). `history=None` keeps every turn."""
+interleaved (their reasoning, action and what followed). `history=None` keeps every turn. A
+variant that carries an internal state (MEM1) sees the goal, that state, the last action and
+the observation, and no history at all."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ __all__ = ["Turn", "ContextPolicy", "NO_ACTION_YET", "NO_BELIEF_YET"]
 
 NO_ACTION_YET = "none"
 NO_BELIEF_YET = "none yet"
-_CARRIED_DEFAULTS = {"previous_belief": NO_BELIEF_YET}
+_CARRIED_DEFAULTS = {"previous_belief": NO_BELIEF_YET, "previous_internal_state": NO_BELIEF_YET}
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,7 @@ class ContextPolicy:
             "history": self.render_history(turns),
             "previous_action": last.action if last and last.action else NO_ACTION_YET,
             "previous_belief": self.carried_value(turns, "previous_belief"),
+            "previous_internal_state": self.carried_value(turns, "previous_internal_state"),
             "plan": self.carried_value(turns, "plan"),
             "valid_actions": "\n".join(f"- {a}" for a in valid_actions) if valid_actions else "",
             "observation": observation,

@@ -32,12 +32,13 @@ __all__ = [
     "variant_info",
     "CONTEXTS",
     "CONTROLS",
+    "SYSTEMS",
     "controls",
     "split_context",
 ]
 
 #: Display labels and order of base policies; interventions: label and colour, in display order.
-BASE_LABELS = {"nothinking": "NoThinking", "react": "ReAct", "plan-and-act": "Plan-and-Act"}
+BASE_LABELS = {"nothinking": "NoThinking", "react": "ReAct", "plan-and-act": "Plan-and-Act", "mem1": "MEM1"}
 INTERVENTION_STYLE: dict[str, tuple[str, str]] = {
     "": ("NoneBI", "#9e9e9e"),
     "dbi": ("DBI", "#8fb3d9"),
@@ -111,6 +112,12 @@ class Variant:
         return "previous_belief" in self.carried
 
     @property
+    def keeps_history(self) -> bool:
+        """The context shows earlier turns (or actions): all variants but one that carries an
+        internal state (MEM1), whose state is all it keeps, unless a `context` setting names one."""
+        return self.context is not None or "previous_internal_state" not in self.carried
+
+    @property
     def plans(self) -> bool:
         return "plan" in self.carried
 
@@ -167,6 +174,17 @@ CONTROLS: dict[str, tuple[str, Callable[[], tuple[Step, ...]]]] = {
     "react+filler": ("react", lambda: (Step("pad", Filler),)),
 }
 
+#: Baseline systems of the paper's appendix, outside its grid (not combined with the
+#: interventions): name -> steps. `mem1`, after MEM1 (Zhou et al. 2025): one internal state that
+#: merges memory and reasoning, rewritten every turn from the previous state and the new
+#: observation, with no history and no estimate or verify step; then the action.
+SYSTEMS: dict[str, Callable[[], tuple[Step, ...]]] = {
+    "mem1": lambda: (
+        Step("consolidate", sig.InternalState, carries=(("internal_state", "previous_internal_state"),)),
+        Step("act", sig.Act),
+    ),
+}
+
 _CUSTOM: dict[str, Variant] = {}
 
 
@@ -191,8 +209,9 @@ def variants() -> list[str]:
 
 
 def controls() -> list[str]:
-    """The control variants' names (`CONTROLS`), reachable by name like any variant."""
-    return list(CONTROLS)
+    """The variants outside the paper's grid, reachable by name like any variant: the baseline
+    systems (`SYSTEMS`) and the controls (`CONTROLS`)."""
+    return [*SYSTEMS, *CONTROLS]
 
 
 def _from_import_path(path: str) -> Variant:
@@ -234,6 +253,8 @@ def get_variant(name: str) -> Variant:
     if key in CONTROLS:
         base_name, steps = CONTROLS[key]
         return Variant(key, base=BASES[base_name](), intervention=steps())
+    if key in SYSTEMS:
+        return Variant(key, base=SYSTEMS[key]())
     base, _, intervention = key.partition("+")
     if base not in BASES or (intervention and intervention not in INTERVENTIONS):
         raise UnknownNameError("variant", name, variants() + controls())
@@ -245,7 +266,7 @@ def get_variant(name: str) -> Variant:
 def register_variant(variant: Variant, *, replace: bool = False) -> Variant:
     """Make a user-built variant reachable by name (e.g. from `evu run --variant`)."""
     key = variant.name.strip().lower()
-    if not replace and (key in _CUSTOM or key in variants() or key in CONTROLS):
+    if not replace and (key in _CUSTOM or key in variants() or key in controls()):
         raise ValueError(f"variant {variant.name!r} is already registered")
     _CUSTOM[key] = variant
     return variant

@@ -14,7 +14,12 @@ PAPER = Path(__file__).resolve().parents[2] / "benchmarks" / "paper"
 
 @pytest.mark.parametrize(
     ("name", "cells", "variants"),
-    [("table1.toml", 36, 6), ("fig6_ablation.toml", 54, 18), ("table2_multireflection.toml", 27, 9)],
+    [
+        ("table1.toml", 36, 6),
+        ("fig6_ablation.toml", 54, 18),
+        ("table2_multireflection.toml", 27, 9),
+        ("mem1.toml", 4, 2),
+    ],
 )
 def test_paper_configs_expand(name: str, cells: int, variants: int) -> None:
     config = load_config(PAPER / name)

@@ -9,6 +9,8 @@ import evu_programs as evu
 from evu_programs.envs.facts import AGENT, TASK, Fact, format_belief, parse_belief
 from evu_programs.errors import EvuError, UnknownNameError
 from evu_programs.export.grounded import FIELDS, belief_accuracy, check_episode, check_run
+from evu_programs.export.grounded.filler import FILLER_FIELD
+from evu_programs.program.variants import controls
 from evu_programs.testing.lightenv import LIGHT_SPEC
 
 
@@ -21,7 +23,7 @@ def tasks():
 def every_variant(tasks, tmp_path_factory):
     root = tmp_path_factory.mktemp("light_grounded")
     out = {}
-    for variant in evu.variants():
+    for variant in [*evu.variants(), *controls()]:  # the grid, then MEM1 and the filler control
         for mode in ("fused", "chained"):
             result = evu.annotate(variant, env=LIGHT_SPEC, tasks=tasks, mode=mode, annotator="env",
                                   out=root / f"{variant.replace('+', '_')}_{mode}")  # fmt: skip
@@ -45,7 +47,8 @@ def test_every_variant_and_mode_gets_the_same_shared_fields(every_variant, tasks
                 for name in set(a.fields) & set(b.fields):
                     assert a.fields[name] == b.fields[name], (variant, mode, eid, a.t, name)
             seen_fields |= {k for s in record.trajectory for k in s.fields}
-    assert seen_fields == set(FIELDS)  # every field the annotator writes was used and compared
+    # every field the annotator writes was used and compared
+    assert seen_fields == {*FIELDS, FILLER_FIELD}
     react, evu_ = every_variant["react", "fused"], every_variant["react+evu", "chained"]
     for eid in base:
         assert [s.fields["thought"] for s in react[eid].trajectory] == [

@@ -1,4 +1,5 @@
-"""Every registered variant, fused and chained, plays a real ScienceWorld episode to success."""
+"""Every registered variant and those outside the grid (MEM1, the filler control), fused and
+chained, plays a real ScienceWorld episode to success."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import dspy
 import pytest
 
 import evu_programs as evu
+from evu_programs.program.variants import controls
 from evu_programs.testing.scripted import ScriptedLM, gold_responder
 
 ALL = evu.variants()
@@ -20,7 +22,7 @@ def test_twenty_one_names():
 
 
 @pytest.mark.parametrize("mode", ["fused", "chained"])
-@pytest.mark.parametrize("name", ALL)
+@pytest.mark.parametrize("name", [*ALL, *controls()])
 def test_variant_reaches_score_100(name, mode, sw_spec, gold_task):
     task, gold = gold_task
     variant = evu.get_variant(name)

@@ -18,6 +18,7 @@ action being decided), so cutting the path after step t leaves steps 0..t byte-i
 - `reflection` (and `reflection_1`): what is done and the next action, naming no remaining path
   and no count; `reflection_2`: the believed facts about the agent and what a_t names;
   `reflection_3`: the next action; `restated_observation`: o_t on one line;
+- `internal_state` (MEM1's): the belief, the task progress and the thought, in one note;
 - `plan` (first step only): the expert path, numbered. It is the one forward-looking field: a
   plan-and-act agent's own plan."""
 
@@ -38,7 +39,7 @@ __all__ = ["EnvAnnotator", "ENV_ANNOTATOR", "FIELDS"]
 FIELDS = (
     "belief_state", "expectation", "verification", "restated_observation", "reflection",
     "reflection_1", "reflection_2", "reflection_3", "current_state", "hypothetical_action",
-    "predicted_state", "thought", "plan",
+    "predicted_state", "thought", "plan", "internal_state",
 )  # fmt: skip
 
 
@@ -95,6 +96,7 @@ def _step_fields(
     needed = [f for f in now.belief if f.subject == AGENT or f.subject.lower() in named]
     last = actions[t - 1] if t else None
     reflection = f"{progress}; next: {action}."
+    reason = thought(task_id, now, prev, action)
     return {
         "observation": now.observation,  # checked by the program against its own play
         "belief_state": belief,
@@ -102,7 +104,8 @@ def _step_fields(
         "expectation": _expectation(facts, prev, last or ""),
         "verification": _verification(facts, prev, now, last or ""),
         "restated_observation": f"The environment reports: {_one_line(now.observation)}",
-        "thought": thought(task_id, now, prev, action),
+        "thought": reason,
+        "internal_state": f"{belief or 'nothing known yet'}. {progress}. {reason}",
         "hypothetical_action": action,
         "predicted_state": predicted,
         "plan": "; ".join(f"{i + 1}. {a}" for i, a in enumerate(actions)),
