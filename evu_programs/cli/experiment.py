@@ -36,7 +36,8 @@ def sft_compare_command(
     trajectories, export them, train the same base model on each, play the base and the trained
     models on held-out tasks with and without the action grammar, and write OUT/report.md.
 
-    A stage that finished with the same settings is reused, so a killed experiment resumes."""
+    A stage that finished with the same settings is reused, so a killed experiment resumes.
+    `--dry-run` lists the stages and runs nothing."""
     from evu_programs.experiment.config import load_config
     from evu_programs.experiment.sft_compare import sft_compare
 
@@ -44,5 +45,10 @@ def sft_compare_command(
     result = sft_compare(
         settings, out=out, overwrite=overwrite, on_event=lambda line: typer.echo(line, err=True)
     )
+    if settings.dry_run:
+        plan = result.stages["plan"]
+        typer.echo("\n".join(plan))
+        typer.echo(f"{len(plan)} stages (dry run: nothing was run or written)")
+        return
     typer.echo(result.report.read_text(encoding="utf-8"))
     typer.echo(f"report: {result.report}")

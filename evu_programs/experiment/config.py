@@ -15,9 +15,24 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from evu_programs.errors import EvuError
 
-__all__ = ["SftCompareConfig", "load_config", "DECODINGS"]
+__all__ = [
+    "SftCompareConfig",
+    "load_config",
+    "DECODINGS",
+    "DEFAULT_VARIANTS",
+    "CONTEXT_SETTINGS",
+    "EXPERT_OPTIONS",
+]
 
 DECODINGS = ("none", "actions")
+#: The default arms: ReAct, EVU, belief-only (DBI), the length-matched control (a neutral filler
+#: field of EVU's mean length) and EVU seeing ReAct's own interleaved context (so that one pair,
+#: `react` and `react+evu@interleaved`, differs only in what EVU writes).
+DEFAULT_VARIANTS = ("react", "react+evu", "react+dbi", "react+filler", "react+evu@interleaved")
+#: `context`: `own` keeps each variant's own context; the others give every arm that context.
+CONTEXT_SETTINGS = ("own", "belief", "interleaved")
+#: ALFWorld env options that choose the annotation's expert: settings of their own here.
+EXPERT_OPTIONS = ("expert", "expert_failure_rate", "expert_seed")
 
 
 class SftCompareConfig(BaseModel):
@@ -30,22 +45,58 @@ class SftCompareConfig(BaseModel):
     train_split: str = Field(default="train", description="split whose expert paths are annotated")
     train_limit: int | None = Field(default=None, ge=1, description="only the first N train tasks")
     variants: list[str] = Field(
-        default=["react", "react+evu"], description="the variants compared, one trained model each"
+        default=list(DEFAULT_VARIANTS),
+        description="the variants compared, one trained model each (a name may end with @belief or "
+        "@interleaved: that arm sees that context)",
+    )
+    context: Literal["own", "belief", "interleaved"] = Field(
+        default="own",
+        description="the context every arm sees: own (each variant's), belief (numbered actions, the "
+        "previous belief, the observation) or interleaved (past thought/action/result turns)",
+    )
+    history: int | None = Field(
+        default=None, ge=0, description="past turns every arm's prompt keeps (default: all), e.g. 2"
     )
     mode: Literal["fused", "chained"] = Field(default="fused", description="composition mode")
     annotator: Literal["env", "lm"] = Field(
         default="env", description="who writes the non-action fields: env (true state) or lm"
     )
     annotator_model: str | None = Field(default=None, description="with --annotator lm: the LM that writes")
+    expert: Literal["search", "planner"] = Field(
+        default="search",
+        description="ALFWorld: the expert annotated: search (acts under partial knowledge, with "
+        "seeded refused mistakes) or planner (the omniscient planner's path)",
+    )
+    expert_failure_rate: float | None = Field(
+        default=None,
+        ge=0,
+        le=0.5,
+        description="ALFWorld, ScienceWorld: share of injected mistakes (default: the env annotator's)",
+    )
+    expert_seed: int | None = Field(
+        default=None, description="ALFWorld, ScienceWorld: seeds the mistakes (default: the env's)"
+    )
     base_model: str = Field(
         default="smollm2-135m", description="smollm2-135m, a transformers checkpoint folder or a .gguf"
     )
     steps: int = Field(default=30, ge=1, description="optimisation steps per trained model")
-    seed: int = Field(default=0, description="training seed (the same for every variant)")
+    seeds: list[int] = Field(
+        default=[0], description="training seeds: every arm is trained (and evaluated) once per seed"
+    )
     precision: Literal["auto", "fp32", "bf16"] = Field(
         default="auto", description="training precision: auto picks bf16 only where it runs natively"
     )
     learning_rate: float = Field(default=1e-4, gt=0, description="training learning rate")
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        default="constant",
+        description="learning-rate schedule; the trainer runs constant only today (cosine is "
+        "recorded for the training issue's recipe and refused when training starts)",
+    )
+    epochs: int | None = Field(
+        default=None,
+        ge=1,
+        description="passes over the data (recorded for the training issue's recipe; steps rule today)",
+    )
     batch_size: int = Field(default=2, ge=1, description="training batch size")
     max_length: int = Field(default=2048, ge=16, description="longest training sample in tokens")
     eval_split: str = Field(default="unseen", description="the held-out split")
@@ -65,6 +116,9 @@ class SftCompareConfig(BaseModel):
     workers: int = Field(default=1, ge=1, description="held-out episodes played in parallel")
     backend: Literal["threads", "ray"] = Field(default="threads", description="threads or ray")
     env_options: dict[str, Any] = Field(default_factory=dict, description="env options (KEY=VALUE)")
+    dry_run: bool = Field(
+        default=False, description="print the stages the experiment would run, and run nothing"
+    )
 
     @field_validator("variants")
     @classmethod
@@ -77,6 +131,37 @@ class SftCompareConfig(BaseModel):
         if len(set(names)) != len(names):
             raise ValueError("each variant once")
         return names
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds(cls, value: list[int]) -> list[int]:
+        if not value:
+            raise ValueError("name at least one seed")
+        if len(set(value)) != len(value):
+            raise ValueError("each seed once")
+        return value
+
+    @property
+    def arms(self) -> list[str]:
+        """The variants as trained and played: each with the `context` setting applied (a name
+        that already ends with `@<context>` keeps its own)."""
+        if self.context == "own":
+            return list(self.variants)
+        return [v if "@" in v else f"{v}@{self.context}" for v in self.variants]
+
+    def annotation_env_options(self) -> dict[str, Any]:
+        """The env options the annotate stage plays under: `env_options` plus, on ALFWorld, the
+        expert settings, always explicit (so an annotation made with another expert is never
+        reused)."""
+        options = dict(self.env_options)
+        if self.env == "alfworld":
+            options["expert"] = self.expert
+        if self.env in ("alfworld", "scienceworld"):  # the envs whose expert fails on request
+            if self.expert_failure_rate is not None:
+                options["expert_failure_rate"] = self.expert_failure_rate
+            if self.expert_seed is not None:
+                options["expert_seed"] = self.expert_seed
+        return options
 
     @field_validator("decodings")
     @classmethod
@@ -92,6 +177,17 @@ class SftCompareConfig(BaseModel):
         """Settings that only make sense together."""
         if self.annotator == "lm" and not self.annotator_model:
             raise EvuError("--annotator lm needs --annotator-model (the LM that writes the fields)")
+        given = sorted(set(self.env_options) & set(EXPERT_OPTIONS))
+        if given:
+            flags = ", ".join("--" + k.replace("_", "-") for k in given)
+            raise EvuError(f"set {flags} as settings of their own, not as env options")
+        if not self.dry_run and (self.lr_schedule != "constant" or self.epochs is not None):
+            raise EvuError(
+                "the SFT trainer runs a constant learning rate for --steps today; --lr-schedule "
+                f"{self.lr_schedule} and --epochs are kept for the training recipe (use --dry-run)"
+            )
+        if len(set(self.arms)) != len(self.arms):
+            raise EvuError(f"--context {self.context} makes two arms the same: {', '.join(self.arms)}")
 
 
 def _first_error(exc: ValidationError) -> str:

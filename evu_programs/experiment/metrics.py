@@ -4,6 +4,7 @@ the probe's belief value, each None ("n/a") where nothing was measured."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -14,7 +15,10 @@ from evu_programs.results.metrics import wilson_interval
 if TYPE_CHECKING:
     from evu_programs.envs.base import EnvSpec
 
-__all__ = ["EvalRow", "eval_row", "probe_value"]
+__all__ = ["EvalRow", "eval_row", "probe_value", "target_stats", "ACTION_LINE"]
+
+#: The target line whose tokens are the action's share (`Action: <action>`).
+ACTION_LINE = "Action:"
 
 
 class EvalRow(BaseModel):
@@ -23,6 +27,9 @@ class EvalRow(BaseModel):
     model: str = Field(description="base or sft")
     variant: str
     decoding: str = Field(description="none or actions (the action grammar)")
+    seed: int | None = Field(
+        default=None, description="the training seed, when the experiment trains several"
+    )
     episodes: int = 0
     errors: int = 0
     successes: int = 0
@@ -51,13 +58,20 @@ class EvalRow(BaseModel):
         description="the model's and each baseline's counts by fact type (a BeliefComparison as JSON); "
         "None when the run states no belief",
     )
-    probe_A: float | None = Field(default=None, description="mean true belief value on neglect cases")
-    probe_n: int = 0
+    probe_A: float | None = Field(
+        default=None, description="mean true belief value on the shared cases, at the matched stage"
+    )
+    probe_n: int = Field(default=0, description="shared cases probed")
+    probe_ci: tuple[float, float] | None = Field(default=None, description="case bootstrap 95% interval")
+    probe_stage: str | None = Field(default=None, description="the matched stage: subsequent or current")
+    probe_updated_A: float | None = Field(default=None, description="the same at `updated`, if any")
+    probe_updated_ci: tuple[float, float] | None = None
     probe_note: str | None = None
 
     @property
     def label(self) -> str:
-        return f"{self.model} {self.variant} ({self.decoding})"
+        seed = f" seed {self.seed}" if self.seed is not None else ""
+        return f"{self.model} {self.variant}{seed} ({self.decoding})"
 
 
 def _share(part: float, whole: float) -> float | None:
@@ -126,4 +140,28 @@ def probe_value(run_dir: str | Path, model: str, out: Path, max_cases: int | Non
         "probe_n": len(values),
         "stage": last,
         "cases": report.cases,
+    }
+
+
+def target_stats(data: Path, tokenizer: Any) -> dict[str, Any]:
+    """What one arm trains on, read from its `messages` file: samples, the mean target (assistant
+    reply) length in characters and in `tokenizer`'s tokens, and the share of all target tokens
+    that the `Action:` line takes (under a per-token loss, the action's share of the gradient)."""
+    chars = tokens = action = samples = 0
+    with open(data, encoding="utf-8") as lines:
+        for line in lines:
+            if not line.strip():
+                continue
+            replies = [m["content"] for m in json.loads(line)["messages"] if m["role"] == "assistant"]
+            for reply in replies:
+                samples += 1
+                chars += len(reply)
+                tokens += len(tokenizer(reply, add_special_tokens=False)["input_ids"])
+                acted = [t for t in reply.splitlines() if t.startswith(ACTION_LINE)]
+                action += sum(len(tokenizer(t, add_special_tokens=False)["input_ids"]) for t in acted)
+    return {
+        "targets": samples,
+        "target_chars": round(chars / samples, 1) if samples else None,
+        "target_tokens": round(tokens / samples, 1) if samples else None,
+        "action_token_share": round(action / tokens, 4) if tokens else None,
     }

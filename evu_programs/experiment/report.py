@@ -17,7 +17,15 @@ from evu_programs.experiment.metrics import EvalRow
 from evu_programs.fileio import write_atomic
 from evu_programs.results.metrics import fisher_exact
 
-__all__ = ["write_report", "markdown_table", "belief_table", "success_tests", "COLUMNS", "BELIEF_COLUMNS"]
+__all__ = [
+    "write_report",
+    "markdown_table",
+    "belief_table",
+    "success_tests",
+    "seed_summary",
+    "COLUMNS",
+    "BELIEF_COLUMNS",
+]
 
 COLUMNS = (
     "model",
@@ -28,7 +36,8 @@ COLUMNS = (
     "tokens/step",
     "s/step",
     "belief precision / recall",
-    "probe A (neglect)",
+    "probe A, matched stage (95% CI)",
+    "probe A, updated",
 )
 #: The fact types of the belief table (`export.grounded.check.FACT_TYPES` without progress).
 TYPES = ("location", "holding", "object location", "object state")
@@ -62,10 +71,21 @@ def _belief(row: EvalRow) -> str:
     return f"{text} ({verdict})" if verdict.startswith("no better") else text
 
 
+def _interval(value: float, ci: tuple[float, float] | None) -> str:
+    return f"{value:+.2f}" + (f" ({ci[0]:+.2f} to {ci[1]:+.2f})" if ci else "")
+
+
 def _probe(row: EvalRow) -> str:
     if row.probe_A is None:
         return f"n/a ({row.probe_note})" if row.probe_note else "n/a"
-    return f"{row.probe_A:+.2f} (n={row.probe_n})"
+    stage = f" at {row.probe_stage}" if row.probe_stage else ""
+    return f"{_interval(row.probe_A, row.probe_ci)}, {row.probe_n} cases{stage}"
+
+
+def _probe_updated(row: EvalRow) -> str:
+    if row.probe_updated_A is None:
+        return "n/a (no belief written)" if row.probe_A is not None else "n/a"
+    return _interval(row.probe_updated_A, row.probe_updated_ci)
 
 
 def markdown_table(rows: Sequence[EvalRow]) -> str:
@@ -82,6 +102,7 @@ def markdown_table(rows: Sequence[EvalRow]) -> str:
             _num(row.s_per_step, 2),
             _belief(row),
             _probe(row),
+            _probe_updated(row),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -136,8 +157,8 @@ def success_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
     arms (the `sft` rows), over their finished episodes."""
     out = []
     sft = [r for r in rows if r.model == "sft"]
-    for decoding in dict.fromkeys(r.decoding for r in sft):
-        same = [r for r in sft if r.decoding == decoding]
+    for decoding, seed in dict.fromkeys((r.decoding, r.seed) for r in sft):
+        same = [r for r in sft if r.decoding == decoding and r.seed == seed]
         for a, b in itertools.combinations(same, 2):
             na, nb = _finished(a), _finished(b)
             p = (
@@ -148,6 +169,7 @@ def success_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
             out.append(
                 {
                     "decoding": decoding,
+                    "seed": seed,
                     "a": a.label,
                     "b": b.label,
                     "a_successes": a.successes,
@@ -179,20 +201,116 @@ ENGINES = {
 }
 
 
-def _context(config: SftCompareConfig, stages: dict[str, Any]) -> list[str]:
-    lines = []
-    for variant in config.variants:
-        annotated = stages.get(f"annotate/{variant}", {})
-        data = stages.get(f"export/{variant}", {})
-        trained = stages.get(f"train/{variant}", {})
+def _measures(annotated: dict[str, Any]) -> str:
+    m = annotated.get("measures") or {}
+    parts = [
+        f"{_pct(m['contradicted_share'])} of steps contradicted"
+        if m.get("contradicted_share") is not None
+        else "",
+        f"{_pct(m['search_steps_share'])} search steps" if m.get("search_steps_share") is not None else "",
+        f"{m['mean_receptacles_before_first_take']:.2f} receptacles before the first take"
+        if m.get("mean_receptacles_before_first_take") is not None
+        else "",
+    ]
+    return "; ".join(p for p in parts if p) or "no path measures"
+
+
+def _trained(config: SftCompareConfig, stages: dict[str, Any], arm: str) -> list[str]:
+    out = []
+    for seed in config.seeds:
+        trained = stages.get(f"train/{arm}/seed-{seed}", {})
         losses = trained.get("losses") or []
         loss = f"loss {losses[0]:.3f} -> {losses[-1]:.3f}" if losses else "no loss recorded"
+        out.append(f"seed {seed}: {loss}, {trained.get('s_per_step', 'n/a')} s/step")
+    return out
+
+
+def _context(config: SftCompareConfig, stages: dict[str, Any]) -> list[str]:
+    lines = []
+    for arm in config.arms:
+        annotated = stages.get(f"annotate/{arm}", {})
+        data = stages.get(f"export/{arm}", {})
+        share = data.get("action_token_share")
         lines.append(
-            f"- `{variant}`: {annotated.get('kept', 0)} expert episodes ({annotated.get('steps', 0)} steps), "
-            f"{data.get('samples', 0)} samples, {config.steps} steps ({trained.get('precision', '?')}), "
-            f"{loss}, {trained.get('s_per_step', 'n/a')} s/step"
+            f"- `{arm}`: {annotated.get('kept', 0)} expert episodes ({annotated.get('steps', 0)} steps; "
+            f"{_measures(annotated)}), {data.get('samples', 0)} samples, mean target "
+            f"{_num(data.get('target_tokens'), 0)} tokens ({_num(data.get('target_chars'), 0)} characters), "
+            f"action line {_pct(share)} of the target tokens; {config.steps} steps "
+            f"({stages.get(f'train/{arm}/seed-{config.seeds[0]}', {}).get('precision', config.precision)}): "
+            + "; ".join(_trained(config, stages, arm))
         )
+    lines += _length_match(config, stages)
     return lines
+
+
+def _length_match(config: SftCompareConfig, stages: dict[str, Any]) -> list[str]:
+    """How close each length-matched control's mean target is to EVU's (the goal: within 10%)."""
+    tokens = {arm: stages.get(f"export/{arm}", {}).get("target_tokens") for arm in config.arms}
+    evu = next((t for arm, t in tokens.items() if arm.split("@")[0].endswith("+evu") and t), None)
+    lines = []
+    for arm, t in tokens.items():
+        if "+filler" in arm and t and evu:
+            lines.append(
+                f"- length match: `{arm}`'s mean target is {t / evu:.0%} of EVU's "
+                f"({t:.0f} / {evu:.0f} tokens)"
+            )
+    return lines
+
+
+def seed_summary(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
+    """Per trained arm and decoding with several seeds: the seeds' success rates, their mean and
+    spread (standard deviation, min-max), and the pooled count with its Wilson interval."""
+    from statistics import mean, stdev
+
+    from evu_programs.results.metrics import wilson_interval
+
+    groups: dict[tuple[str, str], list[EvalRow]] = {}
+    for row in rows:
+        if row.model == "sft" and row.seed is not None and row.success_rate is not None:
+            groups.setdefault((row.variant, row.decoding), []).append(row)
+    out = []
+    for (variant, decoding), same in groups.items():
+        rates = [r.success_rate for r in same if r.success_rate is not None]
+        k, n = sum(r.successes for r in same), sum(_finished(r) for r in same)
+        out.append(
+            {
+                "variant": variant,
+                "decoding": decoding,
+                "seeds": [r.seed for r in same],
+                "rates": rates,
+                "mean": mean(rates),
+                "sd": stdev(rates) if len(rates) > 1 else None,
+                "min": min(rates),
+                "max": max(rates),
+                "pooled": [k, n],
+                "pooled_ci": wilson_interval(k, n) if n else None,
+            }
+        )
+    return out
+
+
+def _seed_lines(summary: Sequence[dict[str, Any]]) -> list[str]:
+    if not summary:
+        return []
+    lines = [
+        "## Success across training seeds",
+        "",
+        "The seeds play the same held-out tasks, so the pooled count is not a sample of independent "
+        "episodes; the spread across seeds is the training noise.",
+        "",
+        "| arm | decoding | seeds | success per seed | mean (sd) | min-max | pooled (95% CI) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for g in summary:
+        sd = "n/a" if g["sd"] is None else f"{g['sd']:.0%}"
+        lo, hi = g["pooled_ci"] or (None, None)
+        pooled = f"{g['pooled'][0]}/{g['pooled'][1]}" + (f" ({lo:.0%}-{hi:.0%})" if lo is not None else "")
+        lines.append(
+            f"| {g['variant']} | {g['decoding']} | {', '.join(map(str, g['seeds']))} | "
+            f"{', '.join(f'{r:.0%}' for r in g['rates'])} | {g['mean']:.0%} ({sd}) | "
+            f"{g['min']:.0%}-{g['max']:.0%} | {pooled} |"
+        )
+    return [*lines, ""]
 
 
 _ARM = {"evu": "#c8453a", "other": "#9e9e9e"}
@@ -290,13 +408,20 @@ def write_report(
 ) -> list[Path]:
     """Write `report.md`, `results.json` and (with matplotlib) `results.png` into `out`;
     `pending` evaluations not finished yet are announced at the top."""
+    from evu_programs.probing.shared import CASE_DEFINITION
+
     tests = success_tests(rows)
+    seeds = seed_summary(rows)
+    context = "each arm's own" if config.context == "own" else f"`{config.context}` for every arm"
+    history = "every past turn" if config.history is None else f"the last {config.history} turn(s)"
+    expert = f", expert `{config.expert}`" if config.env == "alfworld" else ""
     text = [
         "# SFT comparison",
         "",
         *([f"**In progress: {pending} evaluation(s) still to run.**", ""] if pending else []),
-        f"env `{config.env}`, train split `{config.train_split}` (annotator: {config.annotator}), "
-        f"base model `{config.base_model}`, seed {config.seed}; held out: `{config.eval_split}`, "
+        f"env `{config.env}`, train split `{config.train_split}` (annotator: {config.annotator}{expert}), "
+        f"base model `{config.base_model}`, training seeds {', '.join(map(str, config.seeds))}; "
+        f"context: {context}, history: {history}; held out: `{config.eval_split}`, "
         f"{config.eval_limit or 'all'} tasks, step limit {config.max_steps or 'the task’s own'}, "
         f"played on {ENGINES[config.eval_engine]}.",
         "",
@@ -307,8 +432,12 @@ def write_report(
         "belief precision / recall: of the facts a model's belief stated, the share that were true "
         "and about something it had perceived; of the facts of the true observed state (what the "
         "env-grounded annotator would write along the same actions), the share the belief stated; "
-        "each fact counted once per change. Probe A: the mean debiased belief value on the neglect "
-        "cases (> 0 agrees with the world). n/a: nothing to measure.",
+        "each fact counted once per change. Probe A: the mean debiased belief value (> 0 agrees "
+        "with the world) on one shared set of cases for every row, with a case bootstrap 95% "
+        "interval; the matched stage is the prompt before anything of the step is written: "
+        "`subsequent` for ReAct, `current` for an arm with fields before its thought (EVU, DBI, "
+        "the filler), and `updated` (after the model wrote its belief) is shown "
+        f"beside. The cases: {CASE_DEFINITION}. n/a: nothing to measure.",
         "",
         "## Belief against the true observed state, beside trivial baselines",
         "",
@@ -322,16 +451,18 @@ def write_report(
         "",
         "## Success between the trained arms",
         "",
-        "Two-sided Fisher exact test over the finished episodes:",
+        "Two-sided Fisher exact test over the finished episodes (arms of the same seed):",
         "",
         *_test_lines(tests),
         "",
+        *_seed_lines(seeds),
     ]
     written = [write_atomic(out / "report.md", "\n".join(text))]
     results = {
         "config": config.model_dump(mode="json"),
         "rows": [r.model_dump(mode="json") for r in rows],
         "success_tests": tests,
+        "seed_summary": seeds,
         "stages": stages,
         "pending_evaluations": pending,
     }

@@ -1,15 +1,23 @@
 """`sft_compare()`: the paper's training comparison in miniature, as one resumable experiment.
 
-Stages, each a folder of `out` (see `stages.py` for reuse and resume):
+Stages, each a folder of `out` (see `stages.py` for reuse and resume), one set per arm (a
+variant, with the `context` setting applied: `SftCompareConfig.arms`):
 
-1. `annotate/<variant>`: the same expert tasks of the train split, annotated once per variant
-   (by default from the env's true state, so every belief is true and shared fields are equal);
-2. `export/<variant>`: each annotation as TRL `messages` data;
-3. `train/<variant>`: the same base model, steps, seed and precision on each export;
-4. `eval/<model>-<variant>-<decoding>`: the base model (under each variant) and each trained
-   model (under its own variant) on the held-out tasks, unconstrained and with the action grammar;
-   `probe/...`: the logit probe on each evaluation's neglect cases;
+1. `annotate/<arm>`: the same expert tasks of the train split, annotated once per arm (by default
+   from the env's true state, so every belief is true and shared fields are equal; on ALFWorld the
+   searching expert with its seeded mistakes);
+2. `export/<arm>`: each annotation as TRL `messages` data (its mean target length and the action
+   line's share of the target tokens are measured from the file);
+3. `train/<arm>/seed-<s>`: the same base model, steps and precision on each export, once per
+   training seed;
+4. `eval/<model>-<arm>-<decoding>[-seed-<s>]` (the seed for a trained model): the base model
+   (under each arm) and each trained model (under its own arm) on the held-out tasks,
+   unconstrained and with the action grammar;
+   `probe-set/<arm>`: the held-out tasks' expert paths annotated once per arm, the probe's shared
+   states; `probe/...`: each evaluated model probed on those shared cases;
 5. `report.md`, `results.json` and `results.png` (see `report.py`).
+
+`dry_run` lists these stages and runs nothing.
 
 Everything is the product's public API in the order a user would call it."""
 
@@ -24,12 +32,12 @@ from typing import Any
 
 from evu_programs.errors import EvuError
 from evu_programs.experiment.config import SftCompareConfig
-from evu_programs.experiment.metrics import EvalRow, eval_row
+from evu_programs.experiment.metrics import EvalRow, eval_row, target_stats
 from evu_programs.experiment.report import write_report
 from evu_programs.experiment.stages import Stage
 from evu_programs.fileio import claim_output, write_atomic
 
-__all__ = ["sft_compare", "CompareResult", "EXPERIMENT_FILE"]
+__all__ = ["sft_compare", "stage_plan", "CompareResult", "EXPERIMENT_FILE"]
 
 EXPERIMENT_FILE = "experiment.json"
 
@@ -80,7 +88,8 @@ class _Experiment:
             "mode": c.mode,
             "annotator": c.annotator,
             "annotator_model": c.annotator_model,
-            "env_options": c.env_options,
+            "env_options": c.annotation_env_options(),
+            "history": c.history,
         }
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
@@ -96,7 +105,8 @@ class _Experiment:
                 resume=resume,
                 limit=c.train_limit,
                 mode=c.mode,
-                env_options=c.env_options,
+                history=c.history,
+                env_options=c.annotation_env_options(),
                 cache_dir=self.out / "cache" / "annotate",
                 on_episode=lambda r: self.say(f"  annotate {variant}: {r.episode_id} {_outcome(r)}"),
             )
@@ -108,6 +118,7 @@ class _Experiment:
                 "dropped": {k: len(v) for k, v in result.dropped.items()},
                 "steps": sum(r.steps for r in result.kept),
                 "tasks": sorted(r.task.id for r in result.kept),
+                "measures": result.measures,
             }
 
         return self._stage(f"annotate/{variant}", settings, work)
@@ -120,15 +131,29 @@ class _Experiment:
             result = export(annotated["run"], "messages", out=folder / "sft.jsonl", only_success=True)
             return {"data": str(result.path), "samples": result.samples, "dropped": result.dropped}
 
-        return self._stage(f"export/{variant}", {"annotation": identity, "format": "messages"}, work)
+        summary = self._stage(f"export/{variant}", {"annotation": identity, "format": "messages"}, work)
+        # measured from the data file every time, as the eval rows are from their runs
+        stats = target_stats(Path(summary["data"]), self.tokenizer())
+        self.stages[f"export/{variant}"].update(stats)
+        return {**summary, **stats}
 
-    def train(self, variant: str, data: dict[str, Any], identity: str) -> dict[str, Any]:
+    def tokenizer(self) -> Any:
+        """The base model's tokenizer (target lengths are counted in its tokens)."""
+        if getattr(self, "_tokenizer", None) is None:
+            from transformers import AutoTokenizer
+
+            from evu_programs.train.base import prepare_base_model
+
+            self._tokenizer = AutoTokenizer.from_pretrained(str(prepare_base_model(self.config.base_model)))
+        return self._tokenizer
+
+    def train(self, variant: str, seed: int, data: dict[str, Any], identity: str) -> dict[str, Any]:
         c = self.config
         settings = {
             "data": identity,
             "base_model": c.base_model,
             "steps": c.steps,
-            "seed": c.seed,
+            "seed": seed,
             "precision": c.precision,
             "learning_rate": c.learning_rate,
             "batch_size": c.batch_size,
@@ -147,9 +172,9 @@ class _Experiment:
                 learning_rate=c.learning_rate,
                 batch_size=c.batch_size,
                 max_length=c.max_length,
-                seed=c.seed,
+                seed=seed,
                 precision=c.precision,
-                on_step=lambda p: self.say(f"  train {variant}: step {p.step} loss {p.loss:.4f}"),
+                on_step=lambda p: self.say(f"  train {variant} seed {seed}: step {p.step} loss {p.loss:.4f}"),
             )
             return {
                 "model": result.model,
@@ -161,7 +186,14 @@ class _Experiment:
                 "precision": getattr(result.config, "precision", c.precision),
             }
 
-        return self._stage(f"train/{variant}", settings, work)
+        name = self.seeded(f"train/{variant}", seed)
+        return self._stage(name, settings, work)
+
+    @staticmethod
+    def seeded(name: str, seed: int | None) -> str:
+        """A stage name with its training seed (always, so that an experiment run one seed at a
+        time reuses the seeds already trained)."""
+        return name if seed is None else f"{name}/seed-{seed}"
 
     # -- 4: evaluation -------------------------------------------------------------------------
     def served(self, model: str) -> str:
@@ -174,7 +206,9 @@ class _Experiment:
         self.say(f"  {model}: served by llama.cpp from its GGUF")
         return f"gguf:{gguf_of(Path(model.removeprefix('hf:')))}"
 
-    def evaluate(self, name: str, model: str, model_identity: str, variant: str, decoding: str) -> EvalRow:
+    def evaluate(
+        self, name: str, seed: int | None, model: str, model_identity: str, variant: str, decoding: str
+    ) -> EvalRow:
         c = self.config
         settings = {
             "model": model_identity,
@@ -186,9 +220,10 @@ class _Experiment:
             "limit": c.eval_limit,
             "max_steps": c.max_steps,
             "mode": c.mode,
+            "history": c.history,
             "env_options": c.env_options,
         }
-        label = f"{name}-{variant}-{decoding}".replace("+", "_")
+        label = self.seeded(f"{name}-{variant}-{decoding}".replace("+", "_"), seed).replace("/", "-")
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
             from evu_programs.runs.runner import run
@@ -203,6 +238,7 @@ class _Experiment:
                 limit=c.eval_limit,
                 max_steps=c.max_steps,
                 mode=c.mode,
+                history=c.history,
                 workers=c.workers,
                 backend=c.backend,
                 env_options=c.env_options,
@@ -217,23 +253,83 @@ class _Experiment:
         # Measured from the run directory every time, never taken from a saved summary: a
         # reused evaluation is then read by the checker and metrics of the code that reports it.
         row = eval_row(name, variant, decoding, Path(summary["run"]), c.env, c.env_options)
+        if seed is not None and len(c.seeds) > 1:
+            row = row.model_copy(update={"seed": seed})
         self.stages[f"eval/{label}"].update(row.model_dump(mode="json"))
         if c.probe:
-            row = row.model_copy(update=self.probe(label, summary["run"], model, settings))
+            # validated, so a reused stage's JSON lists read as the same tuples as a fresh one's
+            row = EvalRow.model_validate(
+                row.model_dump() | self.probe(label, summary["run"], model, settings)
+            )
         return row
 
-    def probe(self, label: str, run_dir: str, model: str, settings: dict[str, Any]) -> dict[str, Any]:
+    def probe_set(self) -> dict[str, Any]:
+        """The probe's shared trajectories: the held-out tasks' expert paths, annotated from the
+        env's true state once per variant (`probe-set/<variant>`), so every row is probed on the
+        same states in its own variant's prompts."""
         c = self.config
+        if getattr(self, "_probe_set", None) is not None:  # made once per experiment call
+            return self._probe_set
+        found: dict[str, Any] = {"runs": [], "identities": [], "note": None}
+        for variant in c.arms:
+            settings: dict[str, Any] = {"variant": variant, "env": c.env, "split": c.eval_split}
+            settings |= {
+                "limit": c.eval_limit,
+                "mode": c.mode,
+                "history": c.history,
+                "annotator": "env",
+                "env_options": c.annotation_env_options(),
+            }
+
+            def work(folder: Path, resume: bool, variant: str = variant) -> dict[str, Any]:
+                from evu_programs.export.annotate import annotate
+
+                try:
+                    result = annotate(
+                        variant,
+                        c.env,
+                        c.eval_split,
+                        out=folder / "run",
+                        annotator="env",
+                        resume=resume,
+                        limit=c.eval_limit,
+                        mode=c.mode,
+                        history=c.history,
+                        env_options=c.annotation_env_options(),
+                        cache_dir=self.out / "cache" / "annotate",
+                    )
+                except EvuError as exc:
+                    return {"run": None, "note": f"no shared trajectories: {exc}"}
+                return {"run": str(result.out), "kept": len(result.kept)}
+
+            stage = self._stage(f"probe-set/{variant}", settings, work)
+            found["identities"].append(stage["_identity"])
+            if stage.get("run"):
+                found["runs"].append(stage["run"])
+            else:
+                found["note"] = stage.get("note")
+        self._probe_set: dict[str, Any] = found
+        return found
+
+    def probe(self, label: str, run_dir: str, model: str, settings: dict[str, Any]) -> dict[str, Any]:
+        """The shared probe of one row (`probing.shared`): `model` under the row's variant on the
+        shared cases, at the matched stage and at `updated`, counted in cases."""
+        c = self.config
+        shared = self.probe_set()
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
-            from evu_programs.experiment.metrics import probe_value
+            from evu_programs.probing.shared import shared_probe_value
 
             _empty(folder)
-            return probe_value(run_dir, model, folder, c.max_cases)
+            if shared["note"]:
+                return {"probe_A": None, "probe_n": 0, "note": shared["note"]}
+            return shared_probe_value(shared["runs"], settings["variant"], model, folder, c.max_cases)
 
-        found = self._stage(f"probe/{label}", {**settings, "max_cases": c.max_cases}, work)
+        cases = {"cases": "shared", "probe_set": shared["identities"], "max_cases": c.max_cases}
+        found = self._stage(f"probe/{label}", {**settings, **cases}, work)
+        keys = ("probe_A", "probe_ci", "probe_stage", "probe_updated_A", "probe_updated_ci")
         return {
-            "probe_A": found.get("probe_A"),
+            **{k: found.get(k) for k in keys},
             "probe_n": found.get("probe_n", 0),
             "probe_note": found.get("note"),
         }
@@ -249,32 +345,63 @@ class _Experiment:
         from evu_programs.train.base import prepare_base_model
 
         c = self.config
-        trained: dict[str, dict[str, Any]] = {}
-        for variant in c.variants:
+        trained: dict[tuple[str, int], dict[str, Any]] = {}
+        for variant in c.arms:
             annotated = self.annotate(variant)
             data = self.export(variant, annotated, annotated["_identity"])
-            trained[variant] = self.train(variant, data, data["_identity"])
+            for each in c.seeds:
+                trained[(variant, each)] = self.train(variant, each, data, data["_identity"])
         base = self.served(f"hf:{prepare_base_model(c.base_model)}")
-        models = {("sft", v): (self.served(trained[v]["model"]), trained[v]["_identity"]) for v in c.variants}
+        models: dict[tuple[str, str, int | None], tuple[str, str]] = {
+            ("sft", v, s): (self.served(t["model"]), t["_identity"]) for (v, s), t in trained.items()
+        }
         if c.eval_base:
-            models |= {("base", v): (base, c.base_model) for v in c.variants}
-        # The comparison itself first (the trained models, under every decoding), then the base
-        # rows: a run stopped early already holds the rows that answer the question.
+            models |= {("base", v, None): (base, c.base_model) for v in c.arms}
+        # The comparison itself first (the trained models, under every decoding, seed by seed),
+        # then the base rows: a run stopped early already holds the rows that answer the question.
+        trained_seeds: list[int | None] = list(c.seeds)
         plan = [
-            (name, variant, decoding)
+            (name, variant, seed, decoding)
             for name in ("sft", "base")
+            for seed in ([None] if name == "base" else trained_seeds)
             for decoding in c.decodings
-            for variant in c.variants
-            if (name, variant) in models
+            for variant in c.arms
+            if (name, variant, seed) in models
         ]
-        shown = list(itertools.product(c.variants, ("base", "sft"), c.decodings))
+        shown = list(itertools.product(c.arms, ("base", "sft"), [None, *c.seeds], c.decodings))
         rows: list[EvalRow] = []
-        for name, variant, decoding in plan:
-            rows.append(self.evaluate(name, *models[(name, variant)], variant, decoding))
-            rows.sort(key=lambda r: shown.index((r.variant, r.model, r.decoding)))
+        for name, variant, seed, decoding in plan:
+            model, identity = models[(name, variant, seed)]
+            rows.append(self.evaluate(name, seed, model, identity, variant, decoding))
+            rows.sort(key=lambda r: shown.index((r.variant, r.model, r.seed, r.decoding)))
             # the report grows with each evaluation, so a long experiment can be read as it goes
             write_report(self.out, c, rows, self.stages, pending=len(plan) - len(rows))
         return rows
+
+
+def stage_plan(config: SftCompareConfig) -> list[str]:
+    """The stages the experiment runs, in order (`dry_run` prints them)."""
+    c = config
+    plan: list[str] = []
+    for arm in c.arms:
+        plan += [f"annotate/{arm}", f"export/{arm}"]
+        plan += [_Experiment.seeded(f"train/{arm}", s) for s in c.seeds]
+    evals = [
+        (name, arm, seed, decoding)
+        for name in ("sft", "base")
+        for seed in ([None] if name == "base" else c.seeds)
+        for decoding in c.decodings
+        for arm in c.arms
+        if name == "sft" or c.eval_base
+    ]
+    for name, arm, seed, decoding in evals:
+        label = _Experiment.seeded(f"{name}-{arm}-{decoding}".replace("+", "_"), seed).replace("/", "-")
+        plan.append(f"eval/{label}")
+        if c.probe:
+            if not any(p.startswith("probe-set/") for p in plan):
+                plan += [f"probe-set/{arm}" for arm in c.arms]
+            plan.append(f"probe/{label}")
+    return plan
 
 
 def sft_compare(
@@ -299,6 +426,9 @@ def sft_compare(
         config = load_config(**{**config.model_dump(), **settings})
     config.check()
     out = Path(out)
+    if config.dry_run:  # nothing is written: the plan alone
+        plan = stage_plan(config)
+        return CompareResult(out, config, [], {"plan": plan})
     empty_dir = out.is_dir() and not any(out.iterdir())
     if not empty_dir:
         claim_output(out, overwrite=overwrite, ours=_is_experiment)

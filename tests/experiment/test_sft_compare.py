@@ -1,10 +1,11 @@
 """The SFT comparison end to end at a tiny size: generated ALFWorld games, a tiny offline model.
 
-Two train games and two held-out games; each variant's expert paths annotated from the env's
-true state, exported, trained 2 steps, and every model played 2 steps per held-out game. The test
-checks the stages, the files, the report's rows (belief precision and recall beside the trivial
-baselines, the Fisher exact test of success between the trained arms, the plot), and that a
-second call reuses every stage."""
+Two train games and two held-out games; each arm's expert paths (ReAct, EVU and the
+length-matched filler control) annotated from the env's true state, exported, trained 2 steps,
+and every model played 2 steps per held-out game. The test checks the stages, the files, the
+report's rows (belief precision and recall beside the trivial baselines, the probe on one shared
+set of cases at matched stages, each arm's target length and action-token share, the Fisher exact
+test of success between the trained arms, the plot), and that a second call reuses every stage."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.alfworld]
 pytest.importorskip("alfworld", reason="the alfworld extra is not installed")
 
 TYPES = ("pick_and_place_simple", "look_at_obj_in_light")
-VARIANTS = ["react", "react+evu"]
+VARIANTS = ["react", "react+evu", "react+filler"]
 DECODINGS = ["none", "actions"]
 
 
@@ -36,9 +37,8 @@ def games(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def tiny_alfworld_base(tmp_path_factory, games) -> Path:
     """A tiny base model whose tokenizer was trained on the prompts the experiment will send."""
-    from tiny_lm import build_tiny_base
-
     import evu_programs as evu
+    from tests.train.tiny_lm import build_tiny_base
 
     mp = pytest.MonkeyPatch()
     mp.setenv("ALFWORLD_DATA", str(games))
@@ -83,32 +83,55 @@ def test_two_tasks_two_steps(games, tiny_alfworld_base, tmp_path, monkeypatch):
     # stages: one annotation, export and training per variant; base and sft x 2 decodings each
     for variant in VARIANTS:
         for stage in ("annotate", "export", "train"):
-            saved = json.loads((out / stage / variant / "stage.json").read_text())
+            folder = out / stage / variant / ("seed-0" if stage == "train" else "")
+            saved = json.loads((folder / "stage.json").read_text())
             assert saved["summary"] is not None, (stage, variant)
-        assert (out / "train" / variant / "model" / "train_config.json").is_file()
+        assert (out / "train" / variant / "seed-0" / "model" / "train_config.json").is_file()
     evals = sorted(p.name for p in (out / "eval").iterdir())
-    assert len(evals) == 2 * 2 * len(DECODINGS)
+    assert len(evals) == 2 * len(VARIANTS) * len(DECODINGS)
 
     # the same expert tasks for both variants, and shared fields identical (ReAct's thought = EVU's)
     stages = result.stages
     assert stages["annotate/react"]["tasks"] == stages["annotate/react+evu"]["tasks"]
     assert len(stages["annotate/react"]["tasks"]) == 2
+    assert stages["annotate/react+evu"]["measures"]["contradicted_share"] is not None  # the searching expert
+
+    # what each arm trains on: EVU's targets are longer, the filler's within 10% of EVU's
+    data = {v: stages[f"export/{v}"] for v in VARIANTS}
+    for v in VARIANTS:
+        assert data[v]["target_tokens"] > 0 and 0 < data[v]["action_token_share"] < 1, v
+    assert data["react+evu"]["target_tokens"] > data["react"]["target_tokens"]
+    assert data["react+evu"]["action_token_share"] < data["react"]["action_token_share"]
+    assert abs(data["react+filler"]["target_tokens"] / data["react+evu"]["target_tokens"] - 1) <= 0.10
+
+    # the probe: one shared set of cases (the held-out expert paths, one annotation per arm)
+    for v in VARIANTS:
+        assert json.loads((out / "probe-set" / v / "stage.json").read_text())["summary"]["run"]
 
     # files and rows
     for name in ("report.md", "results.json", "experiment.json", "stages.json"):
         assert (out / name).is_file(), name
     rows = json.loads((out / "results.json").read_text())["rows"]
-    assert len(rows) == len(result.rows) == 2 * 2 * len(DECODINGS)
+    assert len(rows) == len(result.rows) == 2 * len(VARIANTS) * len(DECODINGS)
     assert {(r["model"], r["variant"], r["decoding"]) for r in rows} == {
         (m, v, d) for m in ("base", "sft") for v in VARIANTS for d in DECODINGS
     }
+    probed = [r for r in rows if r["probe_A"] is not None]
+    assert probed and len({r["probe_n"] for r in probed}) == 1  # every row on the same cases
+    for row in probed:
+        # matched: before anything of step t is written (ReAct's prompt; EVU's and the filler's
+        # first field's), with `updated` (after the belief) for the arm that writes one
+        assert row["probe_stage"] == ("subsequent" if row["variant"] == "react" else "current"), row
+        lo, hi = row["probe_ci"]
+        assert lo <= row["probe_A"] <= hi
+        assert (row["probe_updated_A"] is not None) == (row["variant"] == "react+evu"), row
     for row in rows:
         assert row["episodes"] == 2 and row["errors"] == 0, row
         assert 0 < row["steps"] <= 4
         assert row["tokens_per_step"] > 0 and row["s_per_step"] > 0
         if row["decoding"] == "actions":
             assert row["parse_rate"] == 1.0, row  # the grammar makes every reply parse
-        if row["variant"] == "react":  # ReAct states no belief
+        if row["variant"] != "react+evu":  # ReAct (and its filler control) state no belief
             assert row["belief"] is None and row["belief_precision"] is None and row["belief_verdict"] is None
         elif row["decoding"] == "actions":  # the grammar writes every field: the belief is scored
             belief = row["belief"]
@@ -130,17 +153,19 @@ def test_two_tasks_two_steps(games, tiny_alfworld_base, tmp_path, monkeypatch):
     table = [line for line in main.splitlines() if line.startswith("| ")]
     assert len(table) == 1 + len(rows)  # header + one row per model x decoding
     assert "belief precision / recall" in table[0] and f"sft react+evu ({DECODINGS[-1]})" in report
+    assert "probe A, matched stage (95% CI)" in table[0] and "length match: `react+filler`" in report
+    assert "action line" in main and "The cases: a case is step t" in main
     # the belief table: an n/a line per ReAct row, the model and its three baselines per EVU row
     belief_lines = [line for line in beliefs.splitlines() if line.startswith("| ")][1:]
     scored = [r for r in rows if r["belief"] is not None]
     assert len(belief_lines) == (len(rows) - len(scored)) + 4 * len(scored)
     for name in ("last observation", "last go-to + taken", "constant"):
         assert sum(f"|  | {name} |" in line for line in belief_lines) == len(scored), name
-    # success: a two-sided Fisher exact test between the trained arms, per decoding
+    # success: a two-sided Fisher exact test between every two trained arms, per decoding
     tests = json.loads((out / "results.json").read_text())["success_tests"]
-    assert [t["decoding"] for t in tests] == DECODINGS
+    assert [t["decoding"] for t in tests] == [d for d in DECODINGS for _ in range(3)]
     assert all(0 < t["fisher_p"] <= 1 and t["a_finished"] == t["b_finished"] == 2 for t in tests)
-    assert success.startswith("Success between the trained arms") and success.count("p = ") == len(DECODINGS)
+    assert success.startswith("Success between the trained arms") and success.count("p = ") == len(tests)
     if importlib.util.find_spec("matplotlib") is not None:
         assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
 
@@ -160,13 +185,13 @@ def test_two_tasks_two_steps(games, tiny_alfworld_base, tmp_path, monkeypatch):
         out=out, on_event=served_events.append,
         **{**settings, "eval_engine": "llama.cpp", "decodings": ["actions"], "eval_base": False},
     )  # fmt: skip
-    assert any(line.startswith("train/react+evu: reused") for line in served_events)
+    assert any(line.startswith("train/react+evu/seed-0: reused") for line in served_events)
     labels = [(r.model, r.variant, r.decoding) for r in served.rows]
     assert labels == [("sft", v, "actions") for v in VARIANTS]
     for variant, row in zip(VARIANTS, served.rows, strict=True):
-        assert (out / "train" / variant / "model" / "model-f16.gguf").is_file()
+        assert (out / "train" / variant / "seed-0" / "model" / "model-f16.gguf").is_file()
         assert row.episodes == 2 and row.errors == 0 and row.parse_rate == 1.0, row
-        run_dir = Path(served.stages[f"eval/sft-{variant.replace('+', '_')}-actions"]["run"])
+        run_dir = Path(served.stages[f"eval/sft-{variant.replace('+', '_')}-actions-seed-0"]["run"])
         records = open_run(run_dir, need_episodes=True).records()
         models = {call.model for r in records for step in r.trajectory for call in step.calls}
         assert models and all(m.startswith("openai/gguf-model-f16-") for m in models), models
