@@ -25,6 +25,14 @@ def report(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace the --csv and --plot files if they exist.")
     ] = False,
+    by_difficulty: Annotated[
+        bool,
+        typer.Option(
+            "--by-difficulty",
+            help="ALFWorld: success per difficulty bucket and the relative gain of each X+evu over X "
+            "(--csv and --plot then hold that table and its bars).",
+        ),
+    ] = False,
 ) -> None:
     """Compare runs: methods as rows, env x split success rates as columns, +evu gains, cost."""
     from evu_programs.fileio import claim_output
@@ -33,6 +41,16 @@ def report(
     for flag, path in (("--csv", csv), ("--plot", plot)):
         if path is not None:  # refused before any table is printed
             claim_output(path, overwrite=overwrite, what=flag)
+    if by_difficulty:
+        from evu_programs.results import difficulty
+
+        pairs = difficulty.difficulty_pairs(load_runs(run_dirs))
+        typer.echo(difficulty.to_markdown(pairs), nl=False)
+        if csv is not None:
+            typer.echo(f"wrote {difficulty.write_csv(pairs, csv)}", err=True)
+        if plot is not None:
+            typer.echo(f"wrote {difficulty.plot(pairs, plot)}", err=True)
+        return
     table = build_comparison(load_runs(run_dirs))  # EvuError (exit 2) on a missing dir or an empty run
     if markdown:
         typer.echo(to_markdown(table), nl=False)
