@@ -39,7 +39,7 @@ class BenchConfig(BaseModel):
 
     name: str
     title: str = ""
-    kind: Literal["table1", "ablation", "table2", "mem1"] = Field(
+    kind: Literal["table1", "ablation", "table2", "mem1", "difficulty"] = Field(
         default="table1", description="Which paper artefact the grid reproduces (shown in the report)."
     )
     envs: list[str]
@@ -125,6 +125,7 @@ _KIND_TEXT = {
     "ablation": "the paper's Fig. 6 ablation",
     "table2": "the paper's Table 2",
     "mem1": "the paper's appendix comparison with the MEM1 baseline",
+    "difficulty": "the paper's difficulty analysis (read it with `evu report --by-difficulty`)",
 }
 
 

@@ -19,6 +19,7 @@ PAPER = Path(__file__).resolve().parents[2] / "benchmarks" / "paper"
         ("fig6_ablation.toml", 54, 18),
         ("table2_multireflection.toml", 27, 9),
         ("mem1.toml", 4, 2),
+        ("difficulty.toml", 6, 6),
     ],
 )
 def test_paper_configs_expand(name: str, cells: int, variants: int) -> None:

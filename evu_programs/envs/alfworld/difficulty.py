@@ -18,10 +18,15 @@ get the label "17+" (outside the paper's range), and an unknown length gets "unk
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from typing import Any
+import hashlib
+import random
+from collections.abc import Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 from evu_programs.envs.text import normalise
+
+if TYPE_CHECKING:
+    from evu_programs.envs.base import Task
 
 __all__ = [
     "SUBGOAL_ACTIONS",
@@ -30,6 +35,7 @@ __all__ = [
     "subgoals_in_commands",
     "subgoals_in_traj",
     "difficulty_label",
+    "stratified_sample",
 ]
 
 SUBGOAL_ACTIONS: frozenset[str] = frozenset(
@@ -101,3 +107,30 @@ def difficulty_label(subgoals: int | None) -> str:
         if low <= subgoals <= high:
             return label
     return "17+"
+
+
+def stratified_sample(tasks: Sequence[Task], n: int, seed: int = 0) -> tuple[list[Task], dict[str, int]]:
+    """`n` tasks spread evenly over the paper's four buckets (its 200: 50 each), drawn with
+    `seed` (a SHA-256 seed: the same in every process), in the tasks' order; a bucket with fewer
+    tasks gives all it has and the others make up the rest where they can. Returns the tasks and
+    how many each bucket gave."""
+    by_level: dict[str, list[Task]] = {label: [] for label, _, _ in BUCKETS}
+    for task in tasks:
+        level = str((task.data or {}).get("difficulty"))
+        if level in by_level:
+            by_level[level].append(task)
+    rng = random.Random(int.from_bytes(hashlib.sha256(f"difficulty/{seed}".encode()).digest()[:8], "big"))
+    pools = {level: rng.sample(found, len(found)) for level, found in by_level.items()}
+    take = {level: 0 for level in pools}
+    left = n
+    while left > 0:  # deal one task at a time to the buckets that still have some
+        open_levels = [lv for lv in pools if take[lv] < len(pools[lv])]
+        if not open_levels:
+            break
+        for level in open_levels:
+            if left == 0:
+                break
+            take[level] += 1
+            left -= 1
+    chosen = {id(t) for level in pools for t in pools[level][: take[level]]}
+    return [t for t in tasks if id(t) in chosen], take
