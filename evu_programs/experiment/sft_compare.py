@@ -40,6 +40,10 @@ from evu_programs.fileio import claim_output, write_atomic
 __all__ = ["sft_compare", "stage_plan", "CompareResult", "EXPERIMENT_FILE"]
 
 EXPERIMENT_FILE = "experiment.json"
+#: Bumped when stage names or identities change shape, so an older folder is refused, not
+#: silently redone stage by stage. 2: arms, seeds (`train/<arm>/seed-<s>`), identities made
+#: from the keywords each stage passes.
+STAGE_FORMAT = 2
 
 
 class CompareResult:
@@ -61,6 +65,21 @@ def _is_experiment(path: Path) -> bool:
     return path.is_dir() and (path / EXPERIMENT_FILE).is_file()
 
 
+def _check_format(out: Path) -> None:
+    """Refuse, in one line, an experiment folder whose stages an earlier version made."""
+    try:
+        saved = json.loads((out / EXPERIMENT_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    found = saved.get("stage_format", 1) if isinstance(saved, dict) else 1
+    if found != STAGE_FORMAT:
+        raise EvuError(
+            f"{out} holds an sft-compare experiment of stage format {found}; this version writes "
+            f"format {STAGE_FORMAT} (arms, seeds, stage identities from each stage's keywords): "
+            "give a new --out"
+        )
+
+
 def _outcome(record: Any) -> str:
     return "error" if record.error else ("success" if record.success else "fail")
 
@@ -80,33 +99,26 @@ class _Experiment:
     # -- 1-3: data and training --------------------------------------------------------------
     def annotate(self, variant: str) -> dict[str, Any]:
         c = self.config
-        settings = {
+        # what the stage's result depends on: its identity, and the call's keywords
+        call: dict[str, Any] = {
             "variant": variant,
             "env": c.env,
             "split": c.train_split,
+            "annotator": c.annotator,
+            "model": c.annotator_model if c.annotator == "lm" else None,
             "limit": c.train_limit,
             "mode": c.mode,
-            "annotator": c.annotator,
-            "annotator_model": c.annotator_model,
-            "env_options": c.annotation_env_options(),
             "history": c.history,
+            "env_options": c.annotation_env_options(),
         }
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
             from evu_programs.export.annotate import annotate
 
             result = annotate(
-                variant,
-                c.env,
-                c.train_split,
+                **call,
                 out=folder / "run",
-                annotator=c.annotator,
-                model=c.annotator_model if c.annotator == "lm" else None,
                 resume=resume,
-                limit=c.train_limit,
-                mode=c.mode,
-                history=c.history,
-                env_options=c.annotation_env_options(),
                 cache_dir=self.out / "cache" / "annotate",
                 on_episode=lambda r: self.say(f"  annotate {variant}: {r.episode_id} {_outcome(r)}"),
             )
@@ -121,7 +133,7 @@ class _Experiment:
                 "measures": result.measures,
             }
 
-        return self._stage(f"annotate/{variant}", settings, work)
+        return self._stage(f"annotate/{variant}", call, work)
 
     def export(self, variant: str, annotated: dict[str, Any], identity: str) -> dict[str, Any]:
         def work(folder: Path, resume: bool) -> dict[str, Any]:
@@ -149,15 +161,14 @@ class _Experiment:
 
     def train(self, variant: str, seed: int, data: dict[str, Any], identity: str) -> dict[str, Any]:
         c = self.config
-        settings = {
-            "data": identity,
+        call: dict[str, Any] = {
             "base_model": c.base_model,
             "steps": c.steps,
-            "seed": seed,
-            "precision": c.precision,
             "learning_rate": c.learning_rate,
             "batch_size": c.batch_size,
             "max_length": c.max_length,
+            "seed": seed,
+            "precision": c.precision,
         }
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
@@ -166,14 +177,8 @@ class _Experiment:
             _empty(folder)
             result = train_sft(
                 data["data"],
+                **call,
                 out=folder / "model",
-                base_model=c.base_model,
-                steps=c.steps,
-                learning_rate=c.learning_rate,
-                batch_size=c.batch_size,
-                max_length=c.max_length,
-                seed=seed,
-                precision=c.precision,
                 on_step=lambda p: self.say(f"  train {variant} seed {seed}: step {p.step} loss {p.loss:.4f}"),
             )
             return {
@@ -187,7 +192,7 @@ class _Experiment:
             }
 
         name = self.seeded(f"train/{variant}", seed)
-        return self._stage(name, settings, work)
+        return self._stage(name, {"data": identity, **call}, work)  # the data by its stage's identity
 
     @staticmethod
     def seeded(name: str, seed: int | None) -> str:
@@ -210,38 +215,31 @@ class _Experiment:
         self, name: str, seed: int | None, model: str, model_identity: str, variant: str, decoding: str
     ) -> EvalRow:
         c = self.config
-        settings = {
-            "model": model_identity,
+        call: dict[str, Any] = {
             "variant": variant,
-            "decoding": decoding,
-            "engine": c.eval_engine,
             "env": c.env,
             "split": c.eval_split,
+            "constrain": decoding,
             "limit": c.eval_limit,
             "max_steps": c.max_steps,
             "mode": c.mode,
             "history": c.history,
             "env_options": c.env_options,
         }
+        # the model by its training stage's identity (its folder may move), and the engine that
+        # plays it; workers and backend change how fast, not what
+        settings = {"model": model_identity, "engine": c.eval_engine, **call}
         label = self.seeded(f"{name}-{variant}-{decoding}".replace("+", "_"), seed).replace("/", "-")
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
             from evu_programs.runs.runner import run
 
             result = run(
-                variant,
-                c.env,
-                c.eval_split,
+                **call,
                 out=folder / "run",
                 model=model,
-                constrain=decoding,
-                limit=c.eval_limit,
-                max_steps=c.max_steps,
-                mode=c.mode,
-                history=c.history,
                 workers=c.workers,
                 backend=c.backend,
-                env_options=c.env_options,
                 cache_dir=self.out / "cache" / "eval",
                 resume=resume,
                 progress=False,
@@ -272,37 +270,29 @@ class _Experiment:
             return self._probe_set
         found: dict[str, Any] = {"runs": [], "identities": [], "note": None}
         for variant in c.arms:
-            settings: dict[str, Any] = {"variant": variant, "env": c.env, "split": c.eval_split}
-            settings |= {
+            call: dict[str, Any] = {
+                "variant": variant,
+                "env": c.env,
+                "split": c.eval_split,
+                "annotator": "env",
                 "limit": c.eval_limit,
                 "mode": c.mode,
                 "history": c.history,
-                "annotator": "env",
                 "env_options": c.annotation_env_options(),
             }
 
-            def work(folder: Path, resume: bool, variant: str = variant) -> dict[str, Any]:
+            def work(folder: Path, resume: bool, call: dict[str, Any] = call) -> dict[str, Any]:
                 from evu_programs.export.annotate import annotate
 
                 try:
                     result = annotate(
-                        variant,
-                        c.env,
-                        c.eval_split,
-                        out=folder / "run",
-                        annotator="env",
-                        resume=resume,
-                        limit=c.eval_limit,
-                        mode=c.mode,
-                        history=c.history,
-                        env_options=c.annotation_env_options(),
-                        cache_dir=self.out / "cache" / "annotate",
+                        **call, out=folder / "run", resume=resume, cache_dir=self.out / "cache" / "annotate"
                     )
                 except EvuError as exc:
                     return {"run": None, "note": f"no shared trajectories: {exc}"}
                 return {"run": str(result.out), "kept": len(result.kept)}
 
-            stage = self._stage(f"probe-set/{variant}", settings, work)
+            stage = self._stage(f"probe-set/{variant}", call, work)
             found["identities"].append(stage["_identity"])
             if stage.get("run"):
                 found["runs"].append(stage["run"])
@@ -433,7 +423,10 @@ def sft_compare(
     if not empty_dir:
         claim_output(out, overwrite=overwrite, ours=_is_experiment)
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / EXPERIMENT_FILE, config.model_dump_json(indent=2) + "\n")
+    if _is_experiment(out):
+        _check_format(out)
+    record = {"stage_format": STAGE_FORMAT, **config.model_dump(mode="json")}
+    write_atomic(out / EXPERIMENT_FILE, json.dumps(record, indent=2) + "\n")
     experiment = _Experiment(config, out, on_event or (lambda _: None))
     rows = experiment()
     stages_file = json.dumps(experiment.stages, indent=2, default=str) + "\n"

@@ -72,3 +72,82 @@ def test_the_expert_is_a_setting_of_its_own():
 def test_bad_seeds_are_one_line(tmp_path):
     done = evu_in_process("experiment", "sft-compare", "--seeds", "0,0", "--out", str(tmp_path / "x"))
     one_error_line(done, "each seed once")
+
+
+class _Called(Exception):
+    """Raised by a stand-in for a stage's callee, once it has recorded its keywords."""
+
+
+#: Keywords that say where or how fast a stage works, never what it computes.
+_NOT_RESULTS = {"out", "resume", "cache_dir", "on_episode", "on_step", "progress", "workers", "backend"}
+
+
+def _called_with(monkeypatch, module: str, name: str, stage) -> tuple[dict, dict]:
+    """The keywords stage() passes to `module.name`, and the settings its stage.json holds."""
+    import importlib
+
+    seen: dict = {}
+
+    def stand_in(*args, **kwargs):
+        seen.update(kwargs, _args=args)
+        raise _Called
+
+    monkeypatch.setattr(importlib.import_module(module), name, stand_in)
+    with pytest.raises(_Called):
+        stage()
+    return seen, seen.pop("_args")
+
+
+def _identity(folder: Path) -> dict:
+    import json
+
+    return json.loads((folder / "stage.json").read_text())["settings"]
+
+
+@pytest.mark.parametrize("field, value", [("history", 2), ("mode", "chained"), ("expert_seed", 7)])
+def test_every_keyword_a_stage_passes_is_in_its_identity(field, value, monkeypatch, tmp_path):
+    from evu_programs.experiment.sft_compare import _Experiment
+
+    def stages(config, root):
+        run = _Experiment(config, root, lambda _: None)
+        annotate = _called_with(monkeypatch, "evu_programs.export.annotate", "annotate",
+                                lambda: run.annotate("react+evu"))  # fmt: skip
+        train = _called_with(monkeypatch, "evu_programs.train.sft", "train_sft",
+                             lambda: run.train("react+evu", 3, {"data": "sft.jsonl"}, "data-id"))  # fmt: skip
+        evaluate = _called_with(
+            monkeypatch, "evu_programs.runs.runner", "run",
+            lambda: run.evaluate("sft", 3, "hf:M", "model-id", "react+evu", "actions"),
+        )  # fmt: skip
+        folders = [root / "annotate" / "react+evu", root / "train" / "react+evu" / "seed-3",
+                   root / "eval" / "sft-react_evu-actions-seed-3"]  # fmt: skip
+        return [(kw, _identity(f)) for (kw, _), f in zip((annotate, train, evaluate), folders, strict=True)]
+
+    config = load_config(env="alfworld", seeds=[3])
+    for kwargs, identity in stages(config, tmp_path / "a"):
+        for key, given in kwargs.items():
+            if (
+                key in _NOT_RESULTS
+                or key == "model"
+                and "model" in identity
+                and identity["model"] == "model-id"
+            ):
+                continue
+            assert key in identity and identity[key] == given, (key, given, identity)
+    before = [identity for _, identity in stages(config, tmp_path / "a")]
+    after = [
+        identity
+        for _, identity in stages(load_config(env="alfworld", seeds=[3], **{field: value}), tmp_path / "b")
+    ]
+    changed = [b != a for a, b in zip(before, after, strict=True)]
+    assert changed[0] and (
+        changed[2] == (field != "expert_seed")
+    )  # the annotation always; eval unless expert-only
+
+
+def test_an_older_experiment_folder_is_refused_in_one_line(tmp_path):
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "experiment.json").write_text('{"env": "alfworld"}')
+    with pytest.raises(EvuError, match="stage format 1; this version writes format 2"):
+        sft_compare(out=out, env="alfworld")
+    assert sorted(p.name for p in out.iterdir()) == ["experiment.json"]  # nothing written
