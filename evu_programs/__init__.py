@@ -53,6 +53,8 @@ _HOMES = {
     "RunConfig": "evu_programs.runs.config",
     "RunManifest": "evu_programs.runs.config",
     "run": "evu_programs.runs.runner",
+    "RunDir": "evu_programs.runs.store",
+    "open_run": "evu_programs.runs.store",
     "annotate": "evu_programs.export.annotate",
     "train_sft": "evu_programs.train.sft",
     "train_grpo": "evu_programs.train.grpo",
@@ -124,5 +126,7 @@ if TYPE_CHECKING:
     from evu_programs.runs.config import RunConfig as RunConfig
     from evu_programs.runs.config import RunManifest as RunManifest
     from evu_programs.runs.runner import run as run
+    from evu_programs.runs.store import RunDir as RunDir
+    from evu_programs.runs.store import open_run as open_run
     from evu_programs.train.grpo import train_grpo as train_grpo
     from evu_programs.train.sft import train_sft as train_sft
