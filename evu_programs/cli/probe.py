@@ -32,6 +32,10 @@ def probe_command(
     oracle: Annotated[bool, typer.Option(help="measure the oracle belief intervention")] = True,
     consistency: Annotated[bool, typer.Option(help="check probes against the agent's text")] = True,
     cache_dir: Annotated[Path | None, typer.Option(envvar=CACHE_DIR.name, help="DSPy disk cache")] = None,
+    history: Annotated[
+        int | None,
+        typer.Option(help="the short-context control: probe the cases again with the last K turns only"),
+    ] = None,
     out: Annotated[Path, typer.Option(help="output directory")] = Path("probes/latest"),
     overwrite: Annotated[
         bool, typer.Option(help="write into OUT even if it holds files other than a probe's")
@@ -49,6 +53,8 @@ def probe_command(
     if not run_dirs:
         raise typer.BadParameter("give at least one run directory")
     check_options(cases, max_cases)
+    if history is not None and history < 0:
+        raise EvuError(f"--history must be >= 0, got {history}")
     if out.exists() and not out.is_dir():
         raise EvuError(f"--out {out} is a file: give a folder for the probe's files")
     claim_output(out, overwrite=overwrite, ours=is_probe_folder)  # before any model starts
@@ -84,4 +90,17 @@ def probe_command(
         typer.echo(f"consistency {variant}: {matrix}")
     skipped = ", ".join(f"{why}: {n}" for why, n in report.skipped.items()) or "none"
     typer.echo(f"{report.cases} cases, {len(report.rows)} readings; skipped: {skipped}")
+    if history is not None:
+        from evu_programs.fileio import write_atomic
+        from evu_programs.probing.short_context import short_context_rows
+        from evu_programs.probing.short_context import to_markdown as short_markdown
+
+        typer.echo(f"the short-context control: the same cases with the last {history} turn(s)", err=True)
+        cut = probe_runs(
+            run_dirs, lm, top_k=top_k, cases=cases, max_cases=max_cases, questions=user,
+            per_case=per_case, oracle=False, consistency=False, history=history,
+        )  # fmt: skip
+        table = short_markdown(short_context_rows(report.rows, cut.rows, history))
+        report.files.append(write_atomic(out / "short_context.md", table))
+        typer.echo(table, nl=False)
     typer.echo(f"wrote {len(report.files)} files to {out}")

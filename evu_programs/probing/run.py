@@ -24,6 +24,7 @@ from evu_programs.probing.prober import DEFAULT_TOP_K, LogitProber
 from evu_programs.probing.questions import DEFAULT_PER_CASE, Question, questions_from_state
 from evu_programs.probing.replay import StepTruth, replay_truth
 from evu_programs.probing.rows import ActionRow, ConsistencyRow, OracleRow, ProbeReport, ProbeRow
+from evu_programs.probing.short_context import cut_history
 from evu_programs.probing.stages import StageContext, decision_messages, stage_contexts
 from evu_programs.program.variants import get_variant
 from evu_programs.records import EpisodeRecord, StepRecord
@@ -59,9 +60,16 @@ class _RunProber:
     """Probes the cases of one run with one prober; keeps the question biases it has read."""
 
     def __init__(
-        self, run_dir: Path, manifest: RunManifest, prober: LogitProber, oracle: bool, consistency: bool
+        self,
+        run_dir: Path,
+        manifest: RunManifest,
+        prober: LogitProber,
+        oracle: bool,
+        consistency: bool,
+        history: int | None = None,
     ):
         self.name = Path(run_dir).name
+        self.history = history
         self.manifest, self.prober = manifest, prober
         self.variant = get_variant(manifest.variant)
         self.spec = get_spec(manifest.env)
@@ -96,6 +104,8 @@ class _RunProber:
         stages = stage_contexts(self.variant, self.manifest.mode, before, now)
         if not stages:
             return report.skip("no recorded prompt")
+        if self.history is not None:  # the short-context control: only the last k turns kept
+            stages = [StageContext(s.stage, cut_history(s.messages, self.history)) for s in stages]
         generated = questions_from_state(truth.state, before.action, per_case)
         questions = _questions(user, generated, record.episode_id, case.t)
         if not questions:
@@ -250,12 +260,16 @@ def probe_run(
     consistency: bool = True,
     env: TextEnv | None = None,
     on_case: Callable[[Case], None] | None = None,
+    history: int | None = None,
 ) -> ProbeReport:
     """Probe one run directory with `prober`; `env` (optional) is an env of the run's kind to
-    replay in, else one is started from the env's spec and closed afterwards."""
+    replay in, else one is started from the env's spec and closed afterwards. `history` k cuts
+    every stage's prompt to its last k turns (`short_context.cut_history`)."""
     check_options(cases, max_cases)
+    if history is not None and history < 0:
+        raise EvuError(f"--history must be >= 0, got {history}")
     manifest, records = load_run(Path(run_dir))
-    runner = _RunProber(Path(run_dir), manifest, prober, oracle, consistency)
+    runner = _RunProber(Path(run_dir), manifest, prober, oracle, consistency, history)
     chosen = _spread(find_cases(records, cases), max_cases)
     report = ProbeReport()
     if not chosen:

@@ -27,6 +27,7 @@ PROBE_FILES = frozenset(
     {
         "probes.jsonl", "oracle.jsonl", "actions.jsonl", "consistency.jsonl", "stages.csv", "stages.md",
         "oracle.csv", "consistency.json", "summary.json", "belief_by_stage.png", "oracle_bi.png",
+        "short_context.md",
     }
 )  # fmt: skip
 

@@ -18,6 +18,7 @@ def evu(*args: str):
         (["--cases", "some"], "unknown case selection 'some'"),
         (["--max-cases", "0"], "max_cases must be at least 1"),
         (["--questions", "/nonexistent/q.json"], "questions file not found"),
+        (["--history", "-1"], "--history must be >= 0, got -1"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(scripted_runs, tmp_path, extra, needle):
