@@ -1,6 +1,6 @@
 """One report row per evaluated model and decoding: outcome, format, cost, the belief's precision
 and recall against the true observed state (beside the trivial baselines' on the same steps) and
-the probe's belief value, each None ("n/a") where nothing was measured."""
+the shared probe's belief value (`probing.shared`), each None ("n/a") where nothing was measured."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from evu_programs.results.metrics import wilson_interval
 if TYPE_CHECKING:
     from evu_programs.envs.base import EnvSpec
 
-__all__ = ["EvalRow", "eval_row", "probe_value", "target_stats", "ACTION_LINE"]
+__all__ = ["EvalRow", "eval_row", "target_stats", "ACTION_LINE"]
 
 #: The target line whose tokens are the action's share (`Action: <action>`).
 ACTION_LINE = "Action:"
@@ -116,31 +116,6 @@ def eval_row(
         belief_verdict=belief.verdict,
         belief=belief.model_dump(mode="json") if belief.model.steps else None,
     )
-
-
-def probe_value(run_dir: str | Path, model: str, out: Path, max_cases: int | None) -> dict[str, Any]:
-    """The mean true belief value A of the probe's last stage over the run's neglect cases, or a
-    note saying why there is none (no case found, a model without log-probabilities)."""
-    from evu_programs.errors import EvuError
-    from evu_programs.lm.configure import make_lm
-    from evu_programs.probing.run import probe_runs
-    from evu_programs.probing.stages import STAGE_ORDER
-
-    try:
-        lm = make_lm(model, max_tokens=256)
-        report = probe_runs([run_dir], lm, out=out / "probe", cases="neglect", max_cases=max_cases)
-    except EvuError as exc:
-        return {"probe_A": None, "probe_n": 0, "note": str(exc)}
-    if not report.rows:
-        return {"probe_A": None, "probe_n": 0, "note": "no neglect case in the run"}
-    last = max((r.stage for r in report.rows), key=lambda s: STAGE_ORDER.index(s) if s in STAGE_ORDER else -1)
-    values = [r.A for r in report.rows if r.stage == last]
-    return {
-        "probe_A": sum(values) / len(values),
-        "probe_n": len(values),
-        "stage": last,
-        "cases": report.cases,
-    }
 
 
 def target_stats(data: Path, tokenizer: Any) -> dict[str, Any]:
