@@ -82,6 +82,12 @@ class SftCompareConfig(BaseModel):
         default=None, ge=0, description="past turns every arm's prompt keeps (default: all), e.g. 2"
     )
     mode: Literal["fused", "chained"] = Field(default="fused", description="composition mode")
+    adapter: Literal["text", "brief"] = Field(
+        default="text",
+        description="the prompt form every arm is annotated, trained and played with: text (the env's "
+        "rules, the step guide, the field descriptions) or brief (the reply format alone, about a "
+        "fifth of the tokens)",
+    )
     annotator: Literal["env", "lm"] = Field(
         default="env", description="who writes the non-action fields: env (true state) or lm"
     )
@@ -118,6 +124,12 @@ class SftCompareConfig(BaseModel):
     epochs: int | None = Field(default=None, ge=1, description="passes over the data; replaces --steps")
     batch_size: int = Field(default=2, ge=1, description="training batch size")
     max_length: int = Field(default=2048, ge=16, description="longest training sample in tokens")
+    checkpoint_every: int = Field(
+        default=25,
+        ge=0,
+        description="training: a resumable checkpoint every N steps (0: none); a killed experiment's "
+        "training stage goes on from it",
+    )
     eval_split: str = Field(default="unseen", description="the held-out split")
     eval_limit: int | None = Field(default=12, ge=1, description="only the first N held-out tasks")
     max_steps: int | None = Field(default=None, ge=1, description="step limit of a held-out episode")
@@ -194,6 +206,7 @@ class SftCompareConfig(BaseModel):
             variant=arm, env=self.env, split=self.train_split, annotator=self.annotator,
             model=self.annotator_model if self.annotator == "lm" else None, limit=self.train_limit,
             mode=self.mode, history=self.history, env_options=self.annotation_env_options(),
+            adapter=self.adapter,
         )  # fmt: skip
 
     def probe_set_config(self, arm: str) -> AnnotateConfig:
@@ -202,6 +215,7 @@ class SftCompareConfig(BaseModel):
         return AnnotateConfig(
             variant=arm, env=self.env, split=self.eval_split, annotator="env", limit=self.eval_limit,
             mode=self.mode, history=self.history, env_options=self.annotation_env_options(),
+            adapter=self.adapter,
         )  # fmt: skip
 
     def sft_config(self, data: str, seed: int) -> SftConfig:
@@ -210,6 +224,7 @@ class SftCompareConfig(BaseModel):
             data=data, base_model=self.base_model, steps=self.steps, learning_rate=self.learning_rate,
             batch_size=self.batch_size, max_length=self.max_length, seed=seed, precision=self.precision,
             epochs=self.epochs, lr_schedule=self.lr_schedule, device=self.device,
+            checkpoint_every=self.checkpoint_every,
         )  # fmt: skip
 
     def eval_config(self, arm: str, decoding: str, model: str) -> RunConfig:
@@ -217,7 +232,7 @@ class SftCompareConfig(BaseModel):
         return RunConfig(
             variant=arm, env=self.env, split=self.eval_split, constrain=decoding, limit=self.eval_limit,  # type: ignore[arg-type]
             max_steps=self.max_steps, mode=self.mode, history=self.history, env_options=self.env_options,
-            model=model, workers=self.workers, backend=self.backend,
+            model=model, workers=self.workers, backend=self.backend, adapter=self.adapter,
         )  # fmt: skip
 
     @field_validator("decodings")

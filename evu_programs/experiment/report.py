@@ -57,10 +57,9 @@ def _finished(row: EvalRow) -> int:
 
 
 def _success(row: EvalRow) -> str:
-    if row.success_rate is None or row.success_ci is None:
-        return "n/a"
-    lo, hi = row.success_ci
-    return f"{row.successes}/{_finished(row)} = {row.success_rate:.0%} ({lo:.0%}-{hi:.0%})"
+    from evu_programs.results.metrics import proportion_text
+
+    return "n/a" if row.success_rate is None else proportion_text(row.successes, _finished(row))
 
 
 def _belief(row: EvalRow) -> str:
@@ -407,7 +406,8 @@ def _setting_line(config: SftCompareConfig) -> str:
     return (
         f"env `{config.env}`, train split `{config.train_split}` (annotator: {config.annotator}{expert}), "
         f"base model `{config.base_model}`, training seeds {', '.join(map(str, config.seeds))}; "
-        f"context: {context}, history: {history}; held out: `{config.eval_split}`, "
+        f"context: {context}, history: {history}, prompt: `{config.adapter}` adapter; "
+        f"held out: `{config.eval_split}`, "
         f"{config.eval_limit or 'all'} tasks, step limit {config.max_steps or 'the task’s own'}, "
         f"played on {ENGINES[config.eval_engine].format(dtype=config.gguf_dtype)}."
     )

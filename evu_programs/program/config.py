@@ -33,12 +33,14 @@ __all__ = [
 
 Mode = Literal["fused", "chained"]
 ConstraintName = Literal["none", "format", "actions"]
-AdapterName = Literal["text", "chat", "json"]
+AdapterName = Literal["text", "brief", "chat", "json"]
 PlannerName = Literal["none", "mcts"]
 MODES: tuple[str, ...] = typing.get_args(Mode)
 CONSTRAINTS: tuple[str, ...] = typing.get_args(ConstraintName)
 ADAPTER_NAMES: tuple[str, ...] = typing.get_args(AdapterName)
 PLANNERS: tuple[str, ...] = typing.get_args(PlannerName)
+#: The adapters that write labelled lines, which a decoding grammar can constrain.
+LABELLED_ADAPTERS: tuple[str, ...] = ("text", "brief")
 
 
 #: A file or folder setting: accepts a `Path`, kept as text (the manifest is JSON).
@@ -106,7 +108,9 @@ class ProgramConfig(NamedChoices):
     )
     max_steps: int | None = Field(default=None, ge=1, description="cap on every task's own step limit")
     adapter: AdapterName = Field(
-        default="text", description="text (labelled lines), chat or json (DSPy's adapters)"
+        default="text",
+        description="text (labelled lines), brief (labelled lines under a system message of the "
+        "reply format alone: for models trained on it), chat or json (DSPy's adapters)",
     )
     constrain: ConstraintName | None = Field(
         default=None,
@@ -148,9 +152,10 @@ class ProgramConfig(NamedChoices):
 
     def check(self) -> None:
         """Combinations no single field can judge."""
-        if self.constraint_kind != "none" and self.adapter != "text":
+        if self.constraint_kind != "none" and self.adapter not in LABELLED_ADAPTERS:
             raise EvuError(
-                f"--constrain {self.constraint_kind} needs the text adapter (the grammar is labelled text)"
+                f"--constrain {self.constraint_kind} needs the text or brief adapter "
+                "(the grammar is labelled text)"
             )
 
     def check_env(self, spec: EnvSpec) -> None:

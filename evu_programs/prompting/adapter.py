@@ -4,7 +4,9 @@ The system message holds the fixed preamble (the env's rules and action grammar,
 optimiser edits), the instructions (what an optimiser may rewrite), what each output field must
 contain, and the reply format; the user message holds the inputs as labelled sections. Parsing
 never raises for a missing field: the value is "" and the agent counts a missing action as invalid.
-DSPy's chat and JSON adapters are offered with the same fixed preamble."""
+DSPy's chat and JSON adapters are offered with the same fixed preamble. `BriefTextAdapter` is
+the text adapter with a short system message (the reply format alone), for models fine-tuned on
+it: their samples and prompts are a third of the length."""
 
 from __future__ import annotations
 
@@ -15,9 +17,11 @@ from dspy.adapters.base import Adapter
 
 from evu_programs.prompting.labels import field_label
 from evu_programs.prompting.parsing import parse_labelled
+from evu_programs.prompting.templates import render
 
 __all__ = [
     "TextAdapter",
+    "BriefTextAdapter",
     "PreambleChatAdapter",
     "PreambleJSONAdapter",
     "FORMAT_HEADER",
@@ -157,7 +161,24 @@ class TextAdapter(_Preamble, Adapter):
         return values
 
 
-ADAPTERS = {"text": TextAdapter, "chat": PreambleChatAdapter, "json": PreambleJSONAdapter}
+class BriefTextAdapter(TextAdapter):
+    """`TextAdapter` whose system message is only the reply format (`templates/common/brief.jinja`):
+    no env rules, no step guide, no field descriptions. For a model trained on this adapter's
+    samples (`evu export` of an annotation made with it), which learns the fields from the data,
+    not from the prose. The preamble is kept (`preamble`) but not rendered, and neither are the
+    signature's instructions, so a prompt optimiser has nothing to rewrite here."""
+
+    def format_system_message(self, signature: type[dspy.Signature]) -> str:
+        fields = [(field_label(n), n) for n in signature.output_fields]
+        return render("common/brief.jinja", header=FORMAT_HEADER, fields=fields)
+
+
+ADAPTERS = {
+    "text": TextAdapter,
+    "brief": BriefTextAdapter,
+    "chat": PreambleChatAdapter,
+    "json": PreambleJSONAdapter,
+}
 
 
 def make_adapter(name: str, preamble: str = "") -> Adapter:

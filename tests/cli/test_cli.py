@@ -30,7 +30,7 @@ def test_variants_and_envs():
         (["--split-file", "/nonexistent/split.json"], "split file not found"),
         (["--model", "nonsense-model-xyz", "--limit", "1"], "unknown model 'nonsense-model-xyz'"),
         (["--model", "openai/gpt-4o-mini", "--constrain", "actions"], "cannot take a decoding"),
-        (["--constrain", "actions", "--adapter", "chat", "--limit", "1"], "needs the text adapter"),
+        (["--constrain", "actions", "--adapter", "chat", "--limit", "1"], "needs the text or brief adapter"),
         (["--constrain", "sometimes"], "unknown constraint 'sometimes'"),
     ],
 )

@@ -61,6 +61,16 @@ def test_one_context_for_every_arm():
         load_config(variants=["react@belief", "react"], context="belief").check()
 
 
+def test_the_prompt_form_reaches_every_stage_that_prompts():
+    """The brief adapter is the annotation's, the probe set's and the evaluation's (so a model is
+    played with the prompts it was trained on); the default keeps the text adapter."""
+    config = load_config(env="alfworld", adapter="brief")
+    made = [config.annotate_config("react"), config.probe_set_config("react"),
+            config.eval_config("react", "actions", "hf:M")]  # fmt: skip
+    assert [c.adapter for c in made] == ["brief"] * 3
+    assert load_config(env="alfworld").eval_config("react", "none", "hf:M").adapter == "text"
+
+
 def test_the_expert_is_a_setting_of_its_own():
     config = load_config(env="alfworld", expert_failure_rate=0.2, env_options={"max_objects": 3})
     assert config.annotation_env_options() == {
@@ -139,7 +149,9 @@ def test_each_stage_is_identified_by_the_dump_of_the_config_it_plays(monkeypatch
     assert "cache_dir" not in a and "workers" not in e  # where and how fast, never what
 
 
-@pytest.mark.parametrize("field, value", [("history", 2), ("mode", "chained"), ("expert_seed", 7)])
+@pytest.mark.parametrize(
+    "field, value", [("history", 2), ("mode", "chained"), ("expert_seed", 7), ("adapter", "brief")]
+)
 def test_a_changed_setting_changes_the_identities_that_read_it(field, value, monkeypatch, tmp_path):
     before = [i for _, i in _stages(monkeypatch, load_config(env="alfworld", seeds=[3]), tmp_path / "a")]
     changed_config = load_config(env="alfworld", seeds=[3], **{field: value})

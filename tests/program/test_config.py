@@ -35,7 +35,7 @@ CHOICES = [
 
 def test_the_choices_are_the_literal_types():
     assert MODES == ("fused", "chained") and CONSTRAINTS == ("none", "format", "actions")
-    assert ADAPTER_NAMES == ("text", "chat", "json") and BUDGETS == ("light", "medium", "heavy")
+    assert ADAPTER_NAMES == ("text", "brief", "chat", "json") and BUDGETS == ("light", "medium", "heavy")
     assert OPTIMIZERS == ("bootstrap", "mipro", "gepa", "simba") and PLANNERS == ("none", "mcts")
     for model, name, _, valid in CHOICES:
         assert choices(model.model_fields[name].annotation) == valid
