@@ -92,19 +92,25 @@ def train_sft_command(
     overwrite: Annotated[
         bool, typer.Option(help="replace OUT when it holds an earlier train-sft checkpoint")
     ] = False,
+    resume: Annotated[
+        bool,
+        typer.Option(help="continue the unfinished run in OUT from its last checkpoint (--checkpoint-every)"),
+    ] = False,
 ) -> None:
     """Train on DATA (assistant tokens only) and write a checkpoint that `--model hf:OUT` runs."""
     from evu_programs.train.distributed import is_main_process
     from evu_programs.train.sft import sft_config, train_sft
 
     config = sft_config(data, **given)  # bad settings fail before OUT is touched
+    if resume and overwrite:
+        raise EvuError("--resume continues the run in OUT; --overwrite replaces it: give one")
     if not is_main_process():  # a launched run's other processes: train, write and print nothing
-        train_sft(config=config, out=_staging_of(out, overwrite))
+        train_sft(config=config, out=out if resume else _staging_of(out, overwrite), resume=resume)
         return
-    target = _claim_checkpoint_folder(out, overwrite)
+    target = out if resume else _claim_checkpoint_folder(out, overwrite)
     progress, stepped = _progress(None if config.epochs else config.steps)  # epochs: steps unknown yet
     with progress, _swapped_in(out, target):
-        result = train_sft(config=config, out=target, on_step=stepped)
+        result = train_sft(config=config, out=target, on_step=stepped, resume=resume)
     first, last = (result.losses[0], result.losses[-1]) if result.losses else (float("nan"),) * 2
     print(
         f"trained {result.config.samples} samples ({result.config.dropped_too_long} dropped as too long), "

@@ -165,10 +165,14 @@ class _Experiment:
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
             from evu_programs.train.sft import train_sft
+            from evu_programs.train.sft_checkpoint import latest_checkpoint
 
-            _empty(folder)
+            # an unfinished attempt goes on from its last checkpoint, if it saved one
+            again = resume and latest_checkpoint(folder / "model") is not None
+            if not again:
+                _empty(folder)
             result = train_sft(
-                config=cfg, out=folder / "model",
+                config=cfg, out=folder / "model", resume=again,
                 on_step=lambda p: self.say(f"  train {arm} seed {seed}: step {p.step} loss {p.loss:.4f}"),
             )  # fmt: skip
             return {

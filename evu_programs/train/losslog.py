@@ -34,9 +34,18 @@ class LossLog(TrainerCallback):
         self._started = time.perf_counter()
 
     def on_train_begin(self, args: Any, state: Any, control: Any, **kwargs: Any) -> None:
+        """A new run starts an empty log; a resumed one (the Trainer restored `global_step`)
+        keeps the points up to its checkpoint's step and drops the later ones."""
         self._started = time.perf_counter()
+        kept = [p for p in self._read() if p.step <= state.global_step] if state.global_step else []
+        self.points = kept
         if state.is_world_process_zero:
-            self.path.write_text("")
+            self.path.write_text("".join(p.model_dump_json() + "\n" for p in kept))
+
+    def _read(self) -> list[LossPoint]:
+        if not self.path.is_file():
+            return []
+        return [LossPoint.model_validate_json(line) for line in self.path.read_text().splitlines() if line]
 
     def on_log(
         self, args: Any, state: Any, control: Any, logs: dict[str, Any] | None = None, **kw: Any

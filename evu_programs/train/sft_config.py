@@ -53,6 +53,12 @@ class SftConfig(Placement, BaseModel):
         "samples per process (TRL's gradient_accumulation_steps)",
     )
     max_length: int = Field(default=2048, description="longer samples are dropped, not cut")
+    checkpoint_every: int = Field(
+        default=0,
+        ge=0,
+        description="save a resumable checkpoint (the Trainer's: weights, optimiser, scheduler, RNG) "
+        "every N steps, keeping the last (0: none); --resume continues from it",
+    )
     seed: int = Field(default=0, description="shuffling and initialisation seed")
     precision: str = Field(
         default="auto",
@@ -85,8 +91,8 @@ class SftConfig(Placement, BaseModel):
     def identity(self, data: Any) -> dict[str, Any]:
         """This config's dump with `data` (a path) replaced by what identifies the data (the
         identity of the stage that wrote it): how the SFT comparison names a training stage.
-        Where the run logs (`report_to`) trains nothing different, so it is left out, and so is
-        `grad_accum` at 1 (every run before the setting existed trained so: their stages stay
-        found)."""
-        left_out = {"report_to"} | ({"grad_accum"} if self.grad_accum == 1 else set())
+        Where the run logs (`report_to`) and how often it checkpoints (`checkpoint_every`) train
+        nothing different, so they are left out, and so is `grad_accum` at 1 (every run before
+        the setting existed trained so: their stages stay found)."""
+        left_out = {"report_to", "checkpoint_every"} | ({"grad_accum"} if self.grad_accum == 1 else set())
         return {**self.model_dump(mode="json", exclude=left_out), "data": data}

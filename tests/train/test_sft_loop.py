@@ -173,3 +173,37 @@ def test_gradient_accumulation_trains_as_the_batch_it_sums(gold_run, tiny_base, 
 
     # AdamW's first steps move each weight by about lr (1e-2), so float noise shows at ~1e-5
     assert gap(whole, summed) < 1e-3 < gap(whole, single)  # batch 1 alone moves elsewhere
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_a_stopped_run_resumes_to_the_same_losses(gold_run, tiny_base, tmp_path):
+    """A run killed after its step-2 checkpoint, resumed, takes steps 3-4 as a run never stopped
+    (the Trainer restores weights, optimiser, scheduler, RNG and the data position); its loss log
+    is cut back to the checkpoint and continued."""
+    from evu_programs.errors import EvuError
+    from evu_programs.train import train_sft
+    from evu_programs.train.losslog import read_loss_log
+
+    data = write_sft(gold_run, tmp_path / "m.jsonl", "messages")
+    settings = dict(base_model=tiny_base, steps=4, learning_rate=1e-2, batch_size=1, max_length=8192,
+                    device="cpu", checkpoint_every=2)  # fmt: skip
+    whole = train_sft(data, out=tmp_path / "whole", **settings)
+
+    def stop_at_3(point):
+        if point.step == 3:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_sft(data, out=tmp_path / "cut", on_step=stop_at_3, **settings)
+    assert (tmp_path / "cut" / "trainer" / "checkpoint-2").is_dir()
+    with pytest.raises(EvuError, match="started with other settings: learning_rate"):
+        train_sft(data, out=tmp_path / "cut", resume=True, **{**settings, "learning_rate": 1e-3})
+    resumed = train_sft(data, out=tmp_path / "cut", resume=True, **{**settings, "checkpoint_every": 3})
+    assert resumed.losses == pytest.approx(whole.losses, rel=1e-5)  # steps 1-2 kept, 3-4 retaken
+    assert [p.step for p in read_loss_log(tmp_path / "cut" / "loss.jsonl")] == [1, 2, 3, 4]
+    assert not (tmp_path / "cut" / "trainer").exists()  # the finished run keeps only its checkpoint
+    with pytest.raises(EvuError, match="no unfinished train-sft run"):
+        train_sft(data, out=tmp_path / "cut", resume=True, **settings)

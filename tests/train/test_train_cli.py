@@ -94,6 +94,16 @@ def test_used_out_dir_and_bad_numbers(good_file, tmp_path):
     )
 
 
+def test_resume_refusals_are_one_line(good_file, tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "x").write_text("")
+    alone = evu("train-sft", str(good_file), "--out", str(tmp_path / "o"), "--resume")
+    _one_line(alone, "no unfinished train-sft run")
+    both = evu("train-sft", str(good_file), "--out", str(tmp_path / "o"), "--resume", "--overwrite")
+    _one_line(both, "give one")
+    assert (tmp_path / "o" / "x").is_file()  # nothing it did not write is touched
+
+
 def test_overwrite_keeps_the_old_checkpoint_until_the_new_one_is_done(good_file, tmp_path):
     """--overwrite used to delete the old checkpoint before training; a run that then failed (here:
     an unknown base model) lost it. Now training goes to a staging folder and the old one stays."""
