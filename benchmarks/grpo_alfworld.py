@@ -62,12 +62,10 @@ class OutOfTime(Exception):
 
 def interval(point: Any) -> str:
     """`k/n = p% (lo-hi%)`: the held-out success of an evaluation with its Wilson 95% interval."""
-    from evu_programs.results.metrics import wilson_interval
+    from evu_programs.results.metrics import proportion_text
 
     n = point.episodes - point.errors
-    k = round(point.success * n)
-    lo, hi = wilson_interval(k, n)
-    return f"{k}/{n} = {point.success:.0%} ({lo:.0%}-{hi:.0%})"
+    return proportion_text(round(point.success * n), n)
 
 
 def row(estimator: str, summary: dict[str, Any]) -> str:

@@ -19,7 +19,7 @@ from typing import Any
 from evu_programs.probing.rows import ProbeRow
 from evu_programs.probing.stages import STAGE_ORDER
 from evu_programs.prompting.labels import field_label
-from evu_programs.results.metrics import wilson_interval
+from evu_programs.results.metrics import proportion_text, wilson_interval
 
 __all__ = ["INERTIA_DEFINITION", "cut_history", "inertia_share", "short_context_rows"]
 
@@ -106,8 +106,7 @@ def to_markdown(rows: Sequence[dict[str, Any]]) -> str:
     def cell(entry: dict[str, Any] | None) -> str:
         if not entry or entry["share"] is None:
             return "n/a"
-        lo, hi = entry["ci"]
-        return f"{entry['inertia']}/{entry['cases']} = {entry['share']:.0%} ({lo:.0%}-{hi:.0%})"
+        return proportion_text(entry["inertia"], entry["cases"])
 
     lines = [
         "| run | variant | stage | inertia, full context | inertia, last k turns |",

@@ -19,6 +19,7 @@ from evu_programs.records import EpisodeRecord
 
 __all__ = [
     "wilson_interval",
+    "proportion_text",
     "fisher_exact",
     "SplitSummary",
     "summarize",
@@ -52,6 +53,15 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
     # Clamp float noise at the ends (0/n and n/n give exact 0 and 1 bounds).
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def proportion_text(k: int, n: int) -> str:
+    """`k/n = p% (lo-hi%)`: a count of n with its Wilson 95% interval, as every report writes it;
+    "n/a" when n is 0."""
+    if n <= 0:
+        return "n/a"
+    lo, hi = wilson_interval(k, n)
+    return f"{k}/{n} = {k / n:.0%} ({lo:.0%}-{hi:.0%})"
 
 
 def fisher_exact(a: int, b: int, c: int, d: int) -> float:

@@ -221,3 +221,11 @@ def test_format_summary_mentions_the_headline_figures() -> None:
     assert "tokens/task 617" in text
     assert "mean score 60.0" in text
     assert "legacy" in text
+
+
+def test_proportion_text_writes_the_count_the_rate_and_the_interval():
+    from evu_programs.results.metrics import proportion_text
+
+    assert proportion_text(3, 20) == "3/20 = 15% (5%-36%)"
+    assert proportion_text(0, 12) == "0/12 = 0% (0%-24%)"
+    assert proportion_text(0, 0) == "n/a"
