@@ -3,12 +3,15 @@ and where a llama.cpp step's time goes.
 
     ALFWORLD_DATA=... python benchmarks/gguf_engine.py [--base smollm2-135m] [--dtypes f16,q8_0]
         [--env alfworld] [--variant react+evu] [--max-steps 6] [--limit 1] [--no-hf]
+        [--adapters text,brief] [--history N]
 
 The checkpoint is `evu_programs.train.base.prepare_base_model(--base)` (a transformers folder;
 what `evu train-sft` starts from) and each GGUF is `evu_programs.lm.gguf_export.gguf_of(DIR,
 dtype=...)` (`DIR/model-<dtype>.gguf`, written once). Each engine plays the same `evu run`
 command (`--split unseen --constrain actions`) in its own process, with a fresh DSPy cache, so
-every step is a real call. Printed per engine: steps, actions the env accepted, seconds per step
+every step is a real call; with several `--adapters` each engine plays once per prompt form
+(`brief`: the reply format alone, as a model trained by the SFT comparison's `--adapter brief`
+is prompted). Printed per engine and adapter: steps, actions the env accepted, seconds per step
 (wall, env included), LM seconds per step, tokens per step, and the actions each GGUF shares
 with the hf run.
 
@@ -37,13 +40,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 _KEYS = ("steps", "valid", "s_per_step", "lm_s_per_step", "completion_tok_per_step", "prompt_tok_per_step")
 
 
-def _play(model: str, args: argparse.Namespace, out: Path, cache: Path) -> dict[str, Any]:
+def _play(model: str, adapter: str, args: argparse.Namespace, out: Path, cache: Path) -> dict[str, Any]:
     command = [
         sys.executable, "-m", "evu_programs",
-        "run", "--env", args.env, "--variant", args.variant,
+        "run", "--env", args.env, "--variant", args.variant, "--adapter", adapter,
         "--split", "unseen", "--limit", str(args.limit), "--max-steps", str(args.max_steps),
         "--constrain", "actions", "--model", model, "--out", str(out), "--cache-dir", str(cache),
     ]  # fmt: skip
+    if args.history is not None:
+        command += ["--history", str(args.history)]
     started = time.perf_counter()
     subprocess.run(command, check=False, env={**os.environ, "EVU_CACHE_DIR": str(cache)})
     elapsed = time.perf_counter() - started
@@ -132,7 +137,10 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=6)
     parser.add_argument("--limit", type=int, default=1)
     parser.add_argument("--no-hf", action="store_true", help="play the GGUF files only")
+    parser.add_argument("--adapters", default="text", help="prompt forms to play: text and/or brief")
+    parser.add_argument("--history", type=int, default=None, help="past turns each prompt keeps")
     args = parser.parse_args()
+    adapters = [a.strip() for a in args.adapters.split(",") if a.strip()]
     dtypes = [d.strip() for d in args.dtypes.split(",") if d.strip()]
 
     from evu_programs.lm.gguf_export import DTYPES, gguf_of
@@ -148,13 +156,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="evu-gguf-bench-") as tmp:
         models = [] if args.no_hf else [("hf", f"hf:{folder}")]
         models += [(f"gguf {d}", f"gguf:{f}") for d, f in files.items()]
-        for name, model in models:
-            label = name.replace(" ", "-")
-            rows[name] = _play(model, args, Path(tmp) / label, Path(tmp) / f"cache-{label}")
+        for engine, model in models:
+            for adapter in adapters:
+                name = engine if len(adapters) == 1 else f"{engine} {adapter}"
+                label = name.replace(" ", "-")
+                rows[name] = _play(model, adapter, args, Path(tmp) / label, Path(tmp) / f"cache-{label}")
         print(f"load average after the runs: {os.getloadavg()}")
-        print(f"{'engine':10}" + "".join(f"{k:>24}" for k in _KEYS))
+        print(f"{'engine':16}" + "".join(f"{k:>24}" for k in _KEYS))
         for name, row in rows.items():
-            print(f"{name:10}" + "".join(f"{row[k]:>24.2f}" for k in _KEYS))
+            print(f"{name:16}" + "".join(f"{row[k]:>24.2f}" for k in _KEYS))
         first = next(iter(rows.values()))
         for name, row in list(rows.items())[1:]:
             same = sum(a == b for a, b in zip(first["actions"], row["actions"], strict=False))
@@ -162,8 +172,10 @@ def main() -> None:
                   f"{min(len(first['actions']), len(row['actions']))} steps; s/step "
                   f"{first['s_per_step'] / row['s_per_step']:.2f}x faster")  # fmt: skip
         print("where a llama.cpp call's time goes (the runs' own calls, replayed):")
-        for d, f in files.items():
-            _breakdown(f, _calls(rows[f"gguf {d}"]["out"]))
+        for name, row in rows.items():
+            if name.startswith("gguf "):
+                print(f"  {name}:")
+                _breakdown(files[name.split()[1]], _calls(row["out"]))
     print(f"load average at the end: {os.getloadavg()}")
 
 
