@@ -192,10 +192,9 @@ def build_trainer(
     default is bf16, emulated and several times slower on CPUs without bf16 instructions).
     `placement` (default: the CPU, no LoRA) sets the device, gradient checkpointing and LoRA;
     `epochs` (passes over the data) replaces `steps`, and `lr_schedule` is linear, constant or
-    cosine; `grad_accum` micro-batches of `batch_size` make one optimiser step, and a checkpoint
-    is saved under `work_dir` every `checkpoint_every` steps (0: none). `report_to`
-    (none, tensorboard, wandb or a list) is TRL's; TensorBoard writes to `log_dir` (default:
-    TRL's, under `work_dir`) unless TENSORBOARD_LOGGING_DIR is set."""
+    cosine; `grad_accum` micro-batches of `batch_size` make one optimiser step; a checkpoint is
+    saved under `work_dir` every `checkpoint_every` steps (0: none). `report_to` (none,
+    tensorboard, wandb or a list) is TRL's; TensorBoard writes to `log_dir` (default: TRL's)."""
     placement = placement or Placement(device="cpu")
     device = resolve_device(placement.device)
     choice = precision if isinstance(precision, PrecisionChoice) else resolve_precision(precision, device)
