@@ -47,8 +47,8 @@ def test_train_sft_takes_the_short_flags_into_its_config(monkeypatch, tmp_path):
 
     seen = {}
 
-    def stand_in(*, config, out, on_step):
-        seen["config"] = config
+    def stand_in(*, config, out, on_step, resume):
+        seen["config"], seen["resume"] = config, resume
         raise SystemExit(0)
 
     monkeypatch.setattr(sft, "train_sft", stand_in)
@@ -58,6 +58,7 @@ def test_train_sft_takes_the_short_flags_into_its_config(monkeypatch, tmp_path):
                    "--learning-rate", "2e-5")  # fmt: skip
     config = seen["config"]
     assert (config.learning_rate, config.batch_size, config.data) == (2e-5, 4, str(data))
+    assert seen["resume"] is False
     done = evu_in_process("train-sft", str(data), "--out", str(tmp_path / "o2"), "--steps", "0")
     one_error_line(done, "steps and batch must be >= 1")
     assert not (tmp_path / "o2").exists()

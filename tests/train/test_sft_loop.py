@@ -207,3 +207,31 @@ def test_a_stopped_run_resumes_to_the_same_losses(gold_run, tiny_base, tmp_path)
     assert not (tmp_path / "cut" / "trainer").exists()  # the finished run keeps only its checkpoint
     with pytest.raises(EvuError, match="no unfinished train-sft run"):
         train_sft(data, out=tmp_path / "cut", resume=True, **settings)
+
+
+def test_the_experiments_training_stage_goes_on_from_its_checkpoint(gold_run, tiny_base, tmp_path):
+    """A training stage of the SFT comparison killed after its step-2 checkpoint is resumed by
+    the next invocation (not started again) and finishes with the losses of an unbroken one."""
+    from evu_programs.experiment.config import load_config
+    from evu_programs.experiment.sft_compare import _Done, _Experiment
+
+    data = write_sft(gold_run, tmp_path / "m.jsonl", "messages")
+    config = load_config(env="alfworld", base_model=str(tiny_base), steps=4, batch_size=1,
+                         learning_rate=1e-2, max_length=8192, checkpoint_every=2, device="cpu")  # fmt: skip
+    done = _Done({"data": str(data)}, "data-id")
+    whole = _Experiment(config, tmp_path / "whole", lambda line: None).train("react", 0, done)
+    said: list[str] = []
+
+    def killed_at_3(line: str) -> None:
+        said.append(line)
+        if ": step 3 loss" in line:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        _Experiment(config, tmp_path / "cut", killed_at_3).train("react", 0, done)
+    said.clear()
+    again = _Experiment(config, tmp_path / "cut", said.append).train("react", 0, done)
+    assert "train/react/seed-0: resumed" in said
+    assert [line.split(": step ")[1].split()[0] for line in said if ": step " in line] == ["3", "4"]
+    assert again.identity == whole.identity
+    assert again.summary["losses"] == pytest.approx(whole.summary["losses"], rel=1e-5)
