@@ -220,7 +220,7 @@ def _trained(config: SftCompareConfig, stages: dict[str, Any], arm: str) -> list
         trained = stages.get(f"train/{arm}/seed-{seed}", {})
         losses = trained.get("losses") or []
         loss = f"loss {losses[0]:.3f} -> {losses[-1]:.3f}" if losses else "no loss recorded"
-        out.append(f"seed {seed}: {loss}, {trained.get('s_per_step', 'n/a')} s/step")
+        out.append(f"seed {seed}: {len(losses)} steps, {loss}, {trained.get('s_per_step', 'n/a')} s/step")
     return out
 
 
@@ -234,7 +234,8 @@ def _context(config: SftCompareConfig, stages: dict[str, Any]) -> list[str]:
             f"- `{arm}`: {annotated.get('kept', 0)} expert episodes ({annotated.get('steps', 0)} steps; "
             f"{_measures(annotated)}), {data.get('samples', 0)} samples, mean target "
             f"{_num(data.get('target_tokens'), 0)} tokens ({_num(data.get('target_chars'), 0)} characters), "
-            f"action line {_pct(share)} of the target tokens; {config.steps} steps "
+            f"action line {_pct(share)} of the target tokens; "
+            f"{f'{config.epochs} epoch(s)' if config.epochs else f'{config.steps} steps'} "
             f"({stages.get(f'train/{arm}/seed-{config.seeds[0]}', {}).get('precision', config.precision)}): "
             + "; ".join(_trained(config, stages, arm))
         )

@@ -203,3 +203,14 @@ def test_an_older_experiment_folder_is_refused_in_one_line(tmp_path):
     with pytest.raises(EvuError, match="stage format 1; this version writes format 3"):
         sft_compare(out=out, env="alfworld")
     assert sorted(p.name for p in out.iterdir()) == ["experiment.json"]  # nothing written
+
+
+def test_the_report_states_the_steps_each_seed_trained():
+    """With --epochs the report names the epochs and the steps each seed took (their count is
+    only known from the run), not the unused --steps default."""
+    from evu_programs.experiment.report import _context
+
+    stages = {"train/react/seed-0": {"losses": [1.4] + [0.5] * 664 + [0.1], "s_per_step": 4.1}}
+    line = _context(load_config(env="alfworld", variants=["react"], epochs=3), stages)[0]
+    assert "; 3 epoch(s) (" in line and "seed 0: 666 steps, loss 1.400 -> 0.100, 4.1 s/step" in line
+    assert "; 30 steps (" in _context(load_config(env="alfworld", variants=["react"]), stages)[0]
