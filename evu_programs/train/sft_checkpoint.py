@@ -22,6 +22,7 @@ __all__ = ["RESUME_MAY_CHANGE", "latest_checkpoint", "record_start", "check_resu
 #: Settings a resumed SFT run may set differently from the run it continues.
 RESUME_MAY_CHANGE = frozenset({"checkpoint_every", "report_to"})
 _CONFIG = "sft_config.json"
+_STATE = "trainer_state.json"  # transformers' TRAINER_STATE_NAME
 
 
 def _trainer_dir(out: Path) -> Path:
@@ -29,12 +30,16 @@ def _trainer_dir(out: Path) -> Path:
 
 
 def latest_checkpoint(out: Path) -> Path | None:
-    """The Trainer's newest whole checkpoint under `out`, if any (transformers' own rule)."""
-    from transformers.trainer_utils import get_last_checkpoint
-
-    folder = _trainer_dir(out)
-    found = get_last_checkpoint(str(folder)) if folder.is_dir() else None
-    return Path(found) if found else None
+    """The Trainer's newest whole checkpoint under `out`, if any. The Trainer writes
+    `trainer_state.json` last, and removes the older checkpoint only after it, so a folder
+    without it is a save the run was killed in, and the one before it is taken (transformers'
+    `get_last_checkpoint` goes by the folder name alone)."""
+    steps = {}
+    for folder in _trainer_dir(out).glob("checkpoint-*"):
+        step = folder.name.removeprefix("checkpoint-")
+        if step.isdigit() and (folder / _STATE).is_file():
+            steps[folder] = int(step)
+    return max(steps, key=steps.__getitem__, default=None)
 
 
 def record_start(out: Path, config: dict[str, Any]) -> None:

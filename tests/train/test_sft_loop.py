@@ -235,3 +235,18 @@ def test_the_experiments_training_stage_goes_on_from_its_checkpoint(gold_run, ti
     assert [line.split(": step ")[1].split()[0] for line in said if ": step " in line] == ["3", "4"]
     assert again.identity == whole.identity
     assert again.summary["losses"] == pytest.approx(whole.summary["losses"], rel=1e-5)
+
+
+def test_a_save_killed_half_way_is_not_resumed_from(tmp_path):
+    """A checkpoint folder without `trainer_state.json` (the Trainer writes it last) is a save
+    the run was killed in: the last whole one is taken instead, whatever the numbers say."""
+    from evu_programs.train.sft_checkpoint import latest_checkpoint
+
+    trainer = tmp_path / "trainer"
+    for step, whole in ((25, True), (50, True), (75, False), (100, False)):
+        (trainer / f"checkpoint-{step}").mkdir(parents=True)
+        if whole:
+            (trainer / f"checkpoint-{step}" / "trainer_state.json").write_text("{}")
+    (trainer / "checkpoint-x").mkdir()
+    assert latest_checkpoint(tmp_path) == trainer / "checkpoint-50"
+    assert latest_checkpoint(tmp_path / "none") is None
