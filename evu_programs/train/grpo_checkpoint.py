@@ -21,6 +21,7 @@ from typing import Any
 
 from evu_programs.errors import EvuError
 from evu_programs.train.grpo_records import EvalPoint, GRPOPoint
+from evu_programs.train.resume import refuse_other_settings
 
 __all__ = ["save_checkpoint", "restore", "check_resumable", "RESUME_MAY_CHANGE"]
 # `t` below is `grpo._Trainer` (typed `Any` here: grpo imports this module, not the reverse)
@@ -78,11 +79,7 @@ def check_resumable(out: Path, config: dict[str, Any]) -> None:
         raise EvuError(
             f"--resume: {out} holds no train-grpo run of this version (no train_config.json config)"
         ) from None
-    changed = sorted(
-        k for k in set(saved) | set(config) if k not in RESUME_MAY_CHANGE and saved.get(k) != config.get(k)
-    )
-    if changed:
-        raise EvuError(f"--resume: {out} was started with other settings: {', '.join(changed)}")
+    refuse_other_settings(out, saved, config, RESUME_MAY_CHANGE)
     if latest(out) is None:
         raise EvuError(f"--resume: {out} has no checkpoint yet (set --checkpoint-every): start it again")
 

@@ -16,6 +16,7 @@ from typing import Any
 
 from evu_programs.errors import EvuError
 from evu_programs.fileio import write_atomic
+from evu_programs.train.resume import refuse_other_settings
 
 __all__ = ["RESUME_MAY_CHANGE", "latest_checkpoint", "record_start", "check_resumable"]
 
@@ -56,11 +57,7 @@ def check_resumable(out: Path, config: dict[str, Any]) -> Path:
         saved = json.loads((_trainer_dir(out) / _CONFIG).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         raise EvuError(f"--resume: {out} holds no unfinished train-sft run of this version") from None
-    changed = sorted(
-        k for k in set(saved) | set(config) if k not in RESUME_MAY_CHANGE and saved.get(k) != config.get(k)
-    )
-    if changed:
-        raise EvuError(f"--resume: {out} was started with other settings: {', '.join(changed)}")
+    refuse_other_settings(out, saved, config, RESUME_MAY_CHANGE)
     found = latest_checkpoint(out)
     if found is None:
         raise EvuError(f"--resume: {out} has no checkpoint yet (set --checkpoint-every): start it again")
