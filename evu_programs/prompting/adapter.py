@@ -6,7 +6,7 @@ contain, and the reply format; the user message holds the inputs as labelled sec
 never raises for a missing field: the value is "" and the agent counts a missing action as invalid.
 DSPy's chat and JSON adapters are offered with the same fixed preamble. `BriefTextAdapter` is
 the text adapter with a short system message (the reply format alone), for models fine-tuned on
-it: their samples and prompts are a third of the length."""
+it: their samples and prompts are about a quarter of the length."""
 
 from __future__ import annotations
 
@@ -169,8 +169,7 @@ class BriefTextAdapter(TextAdapter):
     signature's instructions, so a prompt optimiser has nothing to rewrite here."""
 
     def format_system_message(self, signature: type[dspy.Signature]) -> str:
-        fields = [(field_label(n), n) for n in signature.output_fields]
-        return render("common/brief.jinja", header=FORMAT_HEADER, fields=fields)
+        return render("common/brief.jinja", structure=self.format_field_structure(signature))
 
 
 ADAPTERS = {
