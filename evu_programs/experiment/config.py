@@ -85,8 +85,8 @@ class SftCompareConfig(BaseModel):
     adapter: Literal["text", "brief"] = Field(
         default="text",
         description="the prompt form every arm is annotated, trained and played with: text (the env's "
-        "rules, the step guide, the field descriptions) or brief (the reply format alone, about a "
-        "fifth of the tokens)",
+        "rules, the step guide, the field descriptions) or brief (the reply format alone: samples about "
+        "a quarter as long)",
     )
     annotator: Literal["env", "lm"] = Field(
         default="env", description="who writes the non-action fields: env (true state) or lm"
