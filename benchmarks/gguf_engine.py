@@ -154,13 +154,17 @@ def main() -> None:
     print(f"load average before: {os.getloadavg()}")
     rows: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="evu-gguf-bench-") as tmp:
-        models = [] if args.no_hf else [("hf", f"hf:{folder}")]
-        models += [(f"gguf {d}", f"gguf:{f}") for d, f in files.items()]
-        for engine, model in models:
+        # (name, model string, the GGUF file a breakdown replays or None)
+        models: list[tuple[str, str, Path | None]] = [] if args.no_hf else [("hf", f"hf:{folder}", None)]
+        models += [(f"gguf {d}", f"gguf:{f}", f) for d, f in files.items()]
+        gguf_of_row: dict[str, Path] = {}
+        for engine, model, file in models:
             for adapter in adapters:
                 name = engine if len(adapters) == 1 else f"{engine} {adapter}"
                 label = name.replace(" ", "-")
                 rows[name] = _play(model, adapter, args, Path(tmp) / label, Path(tmp) / f"cache-{label}")
+                if file is not None:
+                    gguf_of_row[name] = file
         print(f"load average after the runs: {os.getloadavg()}")
         print(f"{'engine':16}" + "".join(f"{k:>24}" for k in _KEYS))
         for name, row in rows.items():
@@ -172,10 +176,9 @@ def main() -> None:
                   f"{min(len(first['actions']), len(row['actions']))} steps; s/step "
                   f"{first['s_per_step'] / row['s_per_step']:.2f}x faster")  # fmt: skip
         print("where a llama.cpp call's time goes (the runs' own calls, replayed):")
-        for name, row in rows.items():
-            if name.startswith("gguf "):
-                print(f"  {name}:")
-                _breakdown(files[name.split()[1]], _calls(row["out"]))
+        for name, file in gguf_of_row.items():
+            print(f"  {name}:")
+            _breakdown(file, _calls(rows[name]["out"]))
     print(f"load average at the end: {os.getloadavg()}")
 
 
