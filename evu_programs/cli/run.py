@@ -12,7 +12,7 @@ from evu_programs.cli.imports import import_dspy
 from evu_programs.cli.options import takes_config
 from evu_programs.program.config import validated
 from evu_programs.runs.config import RunConfig
-from evu_programs.runs.phases import start_envs_early
+from evu_programs.runs.phases import start_envs_early, start_model_early
 from evu_programs.runs.progress import ProgressDisplay
 
 __all__ = ["run_command"]
@@ -32,6 +32,7 @@ def run_command(
     recorded as an error (rerun with --resume to redo those), 2 on bad input."""
     config = validated(RunConfig, **given)
     check_out_dir(out)
+    start_model_early(config)  # the embedded model's weights load in a child process from now
     start_envs_early(config)  # the JVMs start while the runner's imports load
     title = f"{config.variant} on {config.env}/{config.split}"
     with ProgressDisplay(title) as shown:

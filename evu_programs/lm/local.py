@@ -1,7 +1,8 @@
-"""The embedded local model: an in-process llama.cpp server (xllamacpp) behind a `dspy.LM`.
+"""The embedded local model: a llama.cpp server (xllamacpp) behind a `dspy.LM`.
 
-`local_lm()` starts one server per model per process on first use (thread-safe), on
-127.0.0.1 with a port the server picks itself, and returns a `dspy.LM` that talks to it
+`local_lm()` starts one server per model per process on first use (thread-safe), in a child
+process (`lm.server_process`: the weights load off this process's GIL), on 127.0.0.1 with a port
+the server picks itself, and returns a `dspy.LM` that talks to it
 through DSPy's own OpenAI-compatible client (`EmbeddedEngine`; no LiteLLM, whose import costs
 about 5 s). The server is reused by every later call and stopped at exit (or by
 `shutdown_local_servers()`).
@@ -27,20 +28,18 @@ from __future__ import annotations
 
 import atexit
 import os
-import shutil
 import sys
-import tempfile
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from evu_programs.errors import MissingDependencyError, UnknownNameError
+from evu_programs.errors import UnknownNameError
 from evu_programs.lm.embedded_engine import LOCAL_API_KEY, EmbeddedEngine
 from evu_programs.lm.local_models import LOCAL_MODELS, LocalModel, content_key, gguf_model
+from evu_programs.lm.server_process import ServerProcess, ServerSpec, spec_for, take_early
 from evu_programs.lm.slots import WarmResult, warm_prefix
-from evu_programs.settings import LOCAL_MODEL, LOCAL_VERBOSITY
-from evu_programs.util.threads import compute_threads
+from evu_programs.settings import LOCAL_MODEL
 
 if TYPE_CHECKING:
     import dspy
@@ -62,7 +61,7 @@ DEFAULT_MAX_TOKENS = 256
 
 @dataclass
 class _Running:
-    server: Any  # xllamacpp.Server
+    process: ServerProcess  # the child process that serves the model
     url: str  # http://127.0.0.1:<port>
     pid: int
     model: LocalModel
@@ -73,18 +72,8 @@ class _Running:
 
 _lock = threading.Lock()
 _servers: dict[str, _Running] = {}
-# Servers inherited through fork() belong to the parent: a child must never destroy them.
+# Servers inherited through fork() belong to the parent: a child must never stop them.
 _inherited: list[_Running] = []
-
-
-def _import_xllamacpp() -> Any:
-    try:
-        import xllamacpp
-    except ImportError as exc:
-        raise MissingDependencyError(
-            f'the embedded local model needs xllamacpp; install it with: pip install -e ".[local]" ({exc})'
-        ) from exc
-    return xllamacpp
 
 
 def _resolve(name: str | LocalModel | None) -> LocalModel:
@@ -96,24 +85,7 @@ def _resolve(name: str | LocalModel | None) -> LocalModel:
     return LOCAL_MODELS[key]
 
 
-def _weights(model: LocalModel) -> str:
-    try:
-        return str(model.locate())
-    except (ImportError, FileNotFoundError) as exc:
-        raise MissingDependencyError(
-            f"the weights of local model {model.name!r} are not installed; install them with: {model.install}"
-        ) from exc
-
-
-def _has_gpu(xlc: Any) -> bool:
-    """Whether llama.cpp sees a GPU (a discrete or integrated one) to offload layers to."""
-    try:
-        return any("GPU" in getattr(d.get("type"), "name", str(d.get("type"))) for d in xlc.get_device_info())
-    except Exception:  # an older binding without the call: keep llama.cpp's default
-        return True
-
-
-def _identity(model: LocalModel, weights: Path) -> dict[str, Any]:
+def _identity(model: LocalModel, spec: ServerSpec) -> dict[str, Any]:
     """What a saved slot of `model` must have been made with: the weights' content, the chat
     template, the llama.cpp build and the settings that shape the cache (the thread count too:
     llama.cpp's sums differ with it, and so did 3-4 of 12 greedy completions, measured here)."""
@@ -121,52 +93,29 @@ def _identity(model: LocalModel, weights: Path) -> dict[str, Any]:
 
     return {
         "model": model.name,
-        "weights": content_key(weights),
+        "weights": content_key(Path(spec.weights)),
         "template": "<the file's own>" if model.jinja else model.chat_template,
         "xllamacpp": metadata.version("xllamacpp"),
         "n_ctx": model.n_ctx,
         "n_parallel": 1,
-        "n_threads": compute_threads(),
+        "n_threads": spec.threads,
     }
 
 
 def _start(model: LocalModel) -> _Running:
-    xlc = _import_xllamacpp()
-    weights = Path(_weights(model))
-    params = xlc.CommonParams()
-    params.model.path = str(weights)
-    params.model_alias = model.name
-    params.n_ctx = model.n_ctx
-    params.n_parallel = 1  # one slot: the whole context for one request, the prompt cache kept
-    params.cache_prompt = True
-    params.port = 0  # the server binds a free port and reports it in listening_address
-    params.hostnames = ["127.0.0.1"]
-    if model.jinja:  # the file's own template (llama.cpp falls back to chatml without one)
-        params.use_jinja = True
-    else:
-        params.use_jinja = False  # serve with the llama.cpp built-in template named below
-        params.chat_template = model.chat_template
-    params.verbosity = LOCAL_VERBOSITY.get()
-    params.cpuparams.n_threads = compute_threads()
-    params.cpuparams_batch.n_threads = compute_threads()
-    # llama.cpp's fit pass loads the model once more to size its layers and context for a GPU's
-    # memory: ~1.4 s of a 2.5 s start here (measured), spent for nothing without a GPU.
-    params.fit_params = _has_gpu(xlc)
-    staging = Path(tempfile.mkdtemp(prefix="evu-slots-"))
-    params.slot_save_path = f"{staging}{os.sep}"  # llama.cpp appends the file name to it as is
-    try:
-        server = xlc.Server(params)  # returns once the model is loaded and the port is bound
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    """Serve `model` from a child process: the one `evu run` spawned early for the same
+    settings, else a new one; returns once it listens."""
+    spec = spec_for(model)
+    process = take_early(spec) or ServerProcess(spec)
+    url, staging = process.ready()
     return _Running(
-        server=server,
-        url=str(server.listening_address).rstrip("/"),
+        process=process,
+        url=url,
         pid=os.getpid(),
         model=model,
-        weights=weights,
+        weights=Path(spec.weights),
         staging=staging,
-        identity=_identity(model, weights),
+        identity=_identity(model, spec),
     )
 
 
@@ -298,22 +247,6 @@ def start_warming(lm: Any, system: str, cache_dir: str | Path | None = None) -> 
     return thread
 
 
-def _confirm_loop(running: _Running) -> None:
-    """Have the server answer one 1-token request, so its task loop is surely running before it
-    is told to stop: a stop sent between the server's start and its loop's first wait is lost
-    (the loop sets itself running when it starts) and the join never returns."""
-    import json
-    import urllib.request
-
-    body = json.dumps({"prompt": "a", "n_predict": 1, "cache_prompt": False}).encode()
-    request = urllib.request.Request(f"{running.url}/completion", body, {"Content-Type": "application/json"})
-    try:
-        with urllib.request.urlopen(request, timeout=120) as answer:
-            answer.read()
-    except OSError:  # an error answer also came from the loop; a dead server needs no stop
-        pass
-
-
 def stop_local_server(name: str | LocalModel) -> bool:
     """Stop the server this process started for `name` (a `LOCAL_MODELS` key or a `LocalModel`,
     e.g. a GGUF snapshot replaced by a newer one); False when none was running. A later
@@ -324,9 +257,7 @@ def stop_local_server(name: str | LocalModel) -> bool:
         if running is None or running.pid != os.getpid():
             return False
         del _servers[key]
-    _confirm_loop(running)
-    running.server = None  # dropping the last reference stops the server's loop and joins it
-    shutil.rmtree(running.staging, ignore_errors=True)
+    running.process.stop()
     return True
 
 
@@ -337,9 +268,7 @@ def shutdown_local_servers() -> None:
         _inherited.extend(r for r in _servers.values() if r.pid != os.getpid())
         _servers.clear()
     for r in running:
-        _confirm_loop(r)
-        r.server = None  # dropping the last reference stops the server's loop and joins it
-        shutil.rmtree(r.staging, ignore_errors=True)
+        r.process.stop()
     running.clear()
 
 

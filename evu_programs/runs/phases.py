@@ -5,8 +5,9 @@ after `delay` seconds, so input refused in the first moments gets its one error 
 else; a cancelled phase line never prints, even when its timer had fired (announcing and
 cancelling take one lock). `background()` runs a start in a daemon thread. `start_lm()` begins
 the run's LM: the embedded model's weights load in the background while the envs and the program
-start. `start_envs_early()` is the start `evu run` makes before the runner's imports (DSPy: a few
-seconds): the backend's own early start (`Executor.start_early`) of the run's slow envs.
+start. `start_envs_early()` and `start_model_early()` are the starts `evu run` makes before the
+runner's imports (DSPy: a few seconds): the backend's own early start (`Executor.start_early`)
+of the run's slow envs, and the embedded model's server process.
 
 This module imports nothing heavy: the CLI uses it before DSPy is loaded."""
 
@@ -24,7 +25,7 @@ if TYPE_CHECKING:
 
     from evu_programs.runs.config import RunConfig
 
-__all__ = ["Phases", "Phase", "background", "start_lm", "start_envs_early"]
+__all__ = ["Phases", "Phase", "background", "start_lm", "start_envs_early", "start_model_early"]
 
 
 class Phases:
@@ -131,3 +132,26 @@ def start_envs_early(cfg: RunConfig) -> None:
     except EvuError:
         return
     executor.start_early(cfg)
+
+
+def start_model_early(cfg: RunConfig) -> None:
+    """Spawn the embedded model's server process now (`lm.server_process.spawn_early`), so its
+    weights load on another core while the runner's imports load; the run's LM takes it over.
+    Nothing happens for any other model, or for input the runner will refuse in one line."""
+    ref = ModelRef.parse(cfg.model)
+    if not ref.is_local:
+        return
+    from evu_programs.errors import EvuError
+    from evu_programs.lm import server_process
+    from evu_programs.lm.local_models import LOCAL_MODELS, gguf_model
+    from evu_programs.settings import LOCAL_MODEL
+
+    try:
+        if ref.kind == "local":
+            model = LOCAL_MODELS.get(ref.local_key or LOCAL_MODEL.get())
+        else:
+            model = gguf_model(ref.path_text) if ref.path_text is not None else None
+        if model is not None:
+            server_process.spawn_early(server_process.spec_for(model))
+    except (EvuError, OSError):
+        return
