@@ -16,9 +16,10 @@ import os
 import shutil
 from pathlib import Path
 
-from evu_programs.errors import EvuError, MissingDataError, MissingDependencyError
+from evu_programs.errors import EvuError, MissingDataError
 from evu_programs.lm.local_models import LOCAL_MODELS
 from evu_programs.lm.ref import ModelRef
+from evu_programs.lm.server_process import weights_of
 from evu_programs.settings import MODELS_DIR
 
 __all__ = ["BASE_MODELS", "prepare_base_model", "models_dir"]
@@ -33,13 +34,7 @@ def models_dir() -> Path:
 
 
 def _gguf_of(name: str) -> Path:
-    model = LOCAL_MODELS[name]
-    try:
-        return model.locate()
-    except (ImportError, FileNotFoundError) as exc:
-        raise MissingDependencyError(
-            f"base model {name!r} needs its weights package: {model.install}"
-        ) from exc
+    return weights_of(LOCAL_MODELS[name])  # MissingDependencyError naming the install command
 
 
 def _convert(gguf: Path, target: Path) -> Path:
