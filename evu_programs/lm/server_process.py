@@ -101,8 +101,11 @@ class ServerProcess:
             stderr=None,  # llama.cpp's log lines reach the parent's stderr, as in-process ones did
         )
         assert self._proc.stdin is not None
-        self._proc.stdin.write(spec.to_line())
-        self._proc.stdin.flush()
+        try:
+            self._proc.stdin.write(spec.to_line())
+            self._proc.stdin.flush()
+        except BrokenPipeError:  # it died at once: `ready()` reports how it exited
+            pass
         self._lock = threading.Lock()
         self._answer: dict[str, Any] | None = None
 
