@@ -34,12 +34,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from evu_programs.errors import UnknownNameError
 from evu_programs.lm.embedded_engine import LOCAL_API_KEY, EmbeddedEngine
-from evu_programs.lm.local_models import LOCAL_MODELS, LocalModel, content_key, gguf_model
+from evu_programs.lm.local_models import LocalModel, content_key, gguf_model, resolve_local
 from evu_programs.lm.server_process import ServerProcess, ServerSpec, spec_for, take_early
 from evu_programs.lm.slots import WarmResult, warm_prefix
-from evu_programs.settings import LOCAL_MODEL
 
 if TYPE_CHECKING:
     import dspy
@@ -65,7 +63,6 @@ class _Running:
     url: str  # http://127.0.0.1:<port>
     pid: int
     model: LocalModel
-    weights: Path
     staging: Path  # the server's slot_save_path: slot files pass through it, private to this server
     identity: dict[str, Any]  # what a saved slot must have been made with (`_identity`)
 
@@ -74,15 +71,6 @@ _lock = threading.Lock()
 _servers: dict[str, _Running] = {}
 # Servers inherited through fork() belong to the parent: a child must never stop them.
 _inherited: list[_Running] = []
-
-
-def _resolve(name: str | LocalModel | None) -> LocalModel:
-    if isinstance(name, LocalModel):
-        return name
-    key = name or LOCAL_MODEL.get()
-    if key not in LOCAL_MODELS:
-        raise UnknownNameError("local model", key, LOCAL_MODELS)
-    return LOCAL_MODELS[key]
 
 
 def _identity(model: LocalModel, spec: ServerSpec) -> dict[str, Any]:
@@ -113,7 +101,6 @@ def _start(model: LocalModel) -> _Running:
         url=url,
         pid=os.getpid(),
         model=model,
-        weights=Path(spec.weights),
         staging=staging,
         identity=_identity(model, spec),
     )
@@ -122,7 +109,7 @@ def _start(model: LocalModel) -> _Running:
 def local_server_url(name: str | LocalModel | None = None) -> str:
     """Start (once per process) the server for local model `name` (a `LOCAL_MODELS` key, or a
     `LocalModel` such as `gguf_model(path)`) and return its base URL."""
-    model = _resolve(name)
+    model = resolve_local(name)
     with _lock:
         running = _servers.get(model.name)
         if running is None or running.pid != os.getpid():  # a forked child starts its own
@@ -139,7 +126,7 @@ def local_lm(name: str | LocalModel | None = None, **lm_kwargs: Any) -> dspy.LM:
     `max_tokens` 256, DSPy cache on; `lm_kwargs` override them or add LM arguments.
     Raises `MissingDependencyError` (message: the install command) when xllamacpp or the
     weights are missing, `UnknownNameError` for a name not in `LOCAL_MODELS`."""
-    model = _resolve(name)
+    model = resolve_local(name)
     url = local_server_url(model)
     os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
     import dspy

@@ -45,6 +45,7 @@ __all__ = [
     "gguf_model",
     "gguf_served_name",
     "locate_weights",
+    "resolve_local",
 ]
 
 #: The model spec of a GGUF file of the user's (e.g. one `evu export-gguf` wrote): `gguf:PATH`.
@@ -176,6 +177,19 @@ def gguf_model(path: str | Path) -> LocalModel:
         jinja=True,
         description=f"GGUF file {file}",
     )
+
+
+def resolve_local(name: str | LocalModel | None) -> LocalModel:
+    """The `LocalModel` named `name` (a `LOCAL_MODELS` key; None: `EVU_LOCAL_MODEL` or the
+    default), or `name` itself when it is one. An unknown key raises `UnknownNameError`."""
+    if isinstance(name, LocalModel):
+        return name
+    key = name or LOCAL_MODEL.get()
+    if key not in LOCAL_MODELS:
+        from evu_programs.errors import UnknownNameError
+
+        raise UnknownNameError("local model", key, LOCAL_MODELS)
+    return LOCAL_MODELS[key]
 
 
 def locate_weights(name: str) -> Path:

@@ -210,8 +210,9 @@ def _has_gpu(xlc: Any) -> bool:
         return True
 
 
-def _serve(spec: ServerSpec, out: IO[str]) -> Any:
-    """Start the server for `spec` and write the ready line to `out`; the server object."""
+def _serve(spec: ServerSpec, out: IO[str]) -> tuple[Any, str] | None:
+    """Start the server for `spec` and write the ready line (or the error line) to `out`; the
+    server object and its staging folder, None when it did not start."""
     try:
         import xllamacpp as xlc
     except ImportError as exc:

@@ -143,15 +143,12 @@ def start_model_early(cfg: RunConfig) -> None:
         return
     from evu_programs.errors import EvuError
     from evu_programs.lm import server_process
-    from evu_programs.lm.local_models import LOCAL_MODELS, gguf_model
-    from evu_programs.settings import LOCAL_MODEL
+    from evu_programs.lm.local_models import gguf_model, resolve_local
 
+    if ref.kind == "gguf" and ref.path_text is None:
+        return  # refused by the LM factory: the served string alone does not say where the file is
     try:
-        if ref.kind == "local":
-            model = LOCAL_MODELS.get(ref.local_key or LOCAL_MODEL.get())
-        else:
-            model = gguf_model(ref.path_text) if ref.path_text is not None else None
-        if model is not None:
-            server_process.spawn_early(server_process.spec_for(model))
+        model = resolve_local(ref.local_key) if ref.kind == "local" else gguf_model(str(ref.path_text))
+        server_process.spawn_early(server_process.spec_for(model))
     except (EvuError, OSError):
         return
