@@ -270,15 +270,17 @@ def _start(cfg: GrpoConfig, spec: EnvSpec, out: Path, chosen: list[Task], held: 
 def _policy(cfg: GrpoConfig, model: Any, tokenizer: Any, out: Path, settings: dict[str, Any]) -> PolicyLM:
     """The policy that samples the rollouts: the live model (torch), or a served copy of it kept
     in step by the config's sync route (`GrpoConfig.served_sync`: a GGUF snapshot on the embedded
-    llama.cpp, or a LoRA adapter loaded by an OpenAI-compatible server)."""
+    llama.cpp, or a LoRA adapter loaded by an OpenAI-compatible or SGLang server)."""
     sync = cfg.served_sync()
     if sync == "snapshot":
         return LlamaCppPolicy(model, tokenizer, snapshots=out / "snapshots", **settings)
     if sync == "lora":
         from evu_programs.train.rollout_openai import OpenAIPolicy
+        from evu_programs.train.rollout_sglang import SGLangPolicy
 
         adapters = Path(cfg.rollout_adapters) if cfg.rollout_adapters else out / "adapters"
-        return OpenAIPolicy(model, tokenizer, url=str(cfg.rollout_url), adapters=adapters, **settings)
+        served = SGLangPolicy if cfg.rollout_engine == "sglang" else OpenAIPolicy
+        return served(model, tokenizer, url=str(cfg.rollout_url), adapters=adapters, **settings)
     return PolicyLM(model, tokenizer, **settings)
 
 

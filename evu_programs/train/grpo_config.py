@@ -24,7 +24,10 @@ from evu_programs.train.precision import check_precision
 from evu_programs.train.recipes import with_recipe
 from evu_programs.train.reporting import ReportTo
 
-__all__ = ["GRPOSettings", "GrpoConfig", "PAPER_SETTINGS"]
+__all__ = ["GRPOSettings", "GrpoConfig", "PAPER_SETTINGS", "ADAPTER_ENGINES"]
+
+#: The served engines whose server loads each update as a LoRA adapter (`--rollout-url`).
+ADAPTER_ENGINES = ("openai", "sglang")
 
 #: The paper's appendix table, by our field names.
 PAPER_SETTINGS = {
@@ -97,15 +100,17 @@ class GRPOSettings(BaseModel):
     )
     max_steps: int | None = Field(default=None, ge=1, description="cap on each episode's step limit")
     workers: int = Field(default=1, ge=1, description="rollout episodes played in parallel threads")
-    rollout_engine: Literal["torch", "llama.cpp", "openai"] = Field(
+    rollout_engine: Literal["torch", "llama.cpp", "openai", "sglang"] = Field(
         default="torch",
         description="who samples the rollouts: torch (the live model), llama.cpp (an f16 GGUF "
-        "snapshot of it on the embedded server, renewed after every update) or openai (the "
-        "OpenAI-compatible server at --rollout-url, e.g. vLLM; ours)",
+        "snapshot of it on the embedded server, renewed after every update), openai (the "
+        "OpenAI-compatible server at --rollout-url, e.g. vLLM) or sglang (the SGLang server at "
+        "--rollout-url, through its native /generate); ours",
     )
     rollout_url: str | None = Field(
         default=None,
-        description="openai engine: the server's OpenAI base URL, e.g. http://127.0.0.1:8000/v1",
+        description="the served engine's server: openai, its OpenAI base URL "
+        "(http://127.0.0.1:8000/v1); sglang, its root (http://127.0.0.1:30000)",
     )
     rollout_sync: Literal["auto", "snapshot", "lora"] = Field(
         default="auto",
@@ -224,9 +229,10 @@ class GrpoConfig(GRPOSettings, Placement, TaskChoice, ProgramConfig):
         torch engine, which samples the live model); a one-line `EvuError` for a combination the
         engine cannot serve."""
         engine, sync = self.rollout_engine, self.rollout_sync
-        if engine != "openai" and self.rollout_url is not None:
+        if engine not in ADAPTER_ENGINES and self.rollout_url is not None:
             raise EvuError(
-                f"--rollout-url is the openai engine's server, not used by --rollout-engine {engine}"
+                f"--rollout-url is the served engine's server (openai, sglang), not used by "
+                f"--rollout-engine {engine}"
             )
         if engine == "torch":
             if sync != "auto":
@@ -248,13 +254,17 @@ class GrpoConfig(GRPOSettings, Placement, TaskChoice, ProgramConfig):
             return "snapshot"
         if sync == "snapshot":
             raise EvuError(
-                "--rollout-sync snapshot with --rollout-engine openai: snapshots are served by the embedded "
-                "llama.cpp (use --rollout-engine llama.cpp, or --rollout-sync lora)"
+                f"--rollout-sync snapshot with --rollout-engine {engine}: snapshots are served by the "
+                "embedded llama.cpp (use --rollout-engine llama.cpp, or --rollout-sync lora)"
             )
+        example = "http://HOST:PORT/v1" if engine == "openai" else "http://HOST:PORT, its root"
         if self.rollout_url is None:
+            raise EvuError(f"--rollout-engine {engine} needs --rollout-url, the server's address ({example})")
+        if engine == "sglang" and self.rollout_url.rstrip("/").endswith("/v1"):
             raise EvuError(
-                "--rollout-engine openai needs --rollout-url, the server's base URL (http://HOST:PORT/v1)"
+                "--rollout-engine sglang takes the server's root as --rollout-url (http://HOST:PORT, "
+                "no /v1): SGLang serves /generate and its adapter routes there"
             )
         if not self.lora:
-            raise EvuError("--rollout-engine openai syncs the policy as a LoRA adapter: give --lora-r")
+            raise EvuError(f"--rollout-engine {engine} syncs the policy as a LoRA adapter: give --lora-r")
         return "lora"

@@ -16,7 +16,7 @@ normalises by the batch's token count, and its KL is weighted by the ratio. The 
 log-probabilities come from TRL's `selective_log_softmax`, the padding from TRL's `pad`. The
 tests check this loss against `GRPOTrainer._compute_loss` on the same inputs.
 
-Rollouts sampled by a server (`--rollout-engine llama.cpp|openai`) come from another
+Rollouts sampled by a server (`--rollout-engine llama.cpp|openai|sglang`) come from another
 implementation of the same weights (f16 rounding, other kernels), so the sampled tokens are
 slightly off-policy. Where the server reported a token's log-probability `server`, that token's
 policy-gradient term is multiplied by the truncated importance weight (TIS)

@@ -46,9 +46,11 @@ class OpenAIPolicy(ServedPolicy):
     """A LoRA policy sampled by the OpenAI-compatible server at `url`, its adapter saved under
     `adapters` and loaded into the server after every update."""
 
+    engine = "openai"  # the --rollout-engine it is
+
     def __init__(self, model: Any, tokenizer: Any, *, url: str, adapters: Path, **settings: Any):
         if not hasattr(model, "peft_config"):
-            raise EvuError("--rollout-engine openai syncs LoRA adapters: train with --lora-r")
+            raise EvuError(f"--rollout-engine {self.engine} syncs LoRA adapters: train with --lora-r")
         super().__init__(model, tokenizer, **settings)
         self.url = url.rstrip("/")
         self.adapters = Path(adapters).absolute()

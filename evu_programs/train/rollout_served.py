@@ -1,4 +1,4 @@
-"""Rollouts sampled by a server instead of the live torch model (`--rollout-engine llama.cpp|openai`).
+"""Rollouts sampled by a server instead of the live torch model (`--rollout-engine llama.cpp|openai|sglang`).
 
 `ServedPolicy` is a `PolicyLM` whose completions come from an HTTP server: `generate` renders the
 prompt with the checkpoint's own chat template (`PolicyLM.prompt_ids`), sends it as token ids,
@@ -25,7 +25,7 @@ route, the one that returns every sampled token id (its OpenAI route names only 
 reports log-probabilities for), and asks for the post-sampling probabilities (`n_probs`,
 `post_sampling_probs`): with the truncations off they are the tempered distribution's, the one
 the trainer computes. The OpenAI-compatible engine with LoRA adapter sync is
-`rollout_openai.OpenAIPolicy`."""
+`rollout_openai.OpenAIPolicy`; SGLang's, with the same sync, is `rollout_sglang.SGLangPolicy`."""
 
 from __future__ import annotations
 

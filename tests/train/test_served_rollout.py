@@ -1,5 +1,6 @@
-"""Served rollouts (`--rollout-engine openai|llama.cpp`): the OpenAI protocol, the LoRA adapter
-sync, the server's log-probabilities and the truncated importance-sampling (TIS) correction.
+"""Served rollouts (`--rollout-engine openai|sglang|llama.cpp`): the OpenAI protocol, SGLang's
+native one, the LoRA adapter sync, the server's log-probabilities and the truncated
+importance-sampling (TIS) correction.
 
 vLLM does not run here (no GPU). Its path is checked through the same HTTP protocol against a
 stand-in (`StandIn`: a stdlib `http.server`) that accepts vLLM's `/v1/load_lora_adapter` and
@@ -10,7 +11,13 @@ a `/v1/completions` answer written by hand with the fields of vLLM's `Completion
 that layout with a scripted reply in the tiny model's vocabulary and log-probabilities chosen by
 the test, so the importance weights the step log reports can be checked. The llama.cpp path runs
 the real embedded server (`test_grpo_loop.py`: snapshots, and two steps whose samples carry
-llama.cpp's log-probabilities)."""
+llama.cpp's log-probabilities).
+
+SGLang does not run here either. `StandIn(flavour="sglang")` serves its adapter routes at the
+root (`/load_lora_adapter`, `/unload_lora_adapter`, answered with `LoadLoRAAdapterReqOutput`'s
+fields) and answers `/generate` in the layout of its native answer (`output_ids`, and
+`meta_info` with `finish_reason` and `output_token_logprobs`), written by hand from SGLang's
+docs and tests, not captured from a running server."""
 
 from __future__ import annotations
 
@@ -87,6 +94,40 @@ def test_llama_cpp_log_probabilities_line_up_with_its_tokens_by_id():
         math.log(0.25)
     )
     assert [math.isnan(v) for v in done.logprobs] == [False, True, True, False, True]
+
+
+def test_an_sglang_answer_gives_ids_logprobs_and_its_end():
+    """SGLang's `/generate`: ids from `output_ids` (else the log-probability entries), each
+    `[logprob, id, text]` entry lined up by id, the end from `finish_reason`; an abort or an
+    answer without ids is one line."""
+    from evu_programs.train.rollout_sglang import read_sglang
+
+    entries = [[-0.5, 9, None], [-0.25, 8, None], [-0.1, 2, None]]
+    meta = {"finish_reason": {"type": "stop", "matched": 2}, "output_token_logprobs": entries}
+    reply = {"text": "ab", "output_ids": [9, 8, 2], "meta_info": meta}
+    done = read_sglang(reply, {2}, 2)
+    assert done.ids == [9, 8, 2] and done.logprobs == [-0.5, -0.25, -0.1] and done.finished
+    assert read_sglang([reply], {2}, 2) == done  # a batch answer of one prompt
+
+    # the EOS it matched left out of the ids: appended, its log-probability unknown
+    reply.update(output_ids=[9, 8])
+    reply["meta_info"]["output_token_logprobs"] = entries[:2]
+    done = read_sglang(reply, {2}, 2)
+    assert done.ids == [9, 8, 2] and done.logprobs[:2] == [-0.5, -0.25] and math.isnan(done.logprobs[2])
+    # a stop string: finished, nothing appended; the ids read from the entries alone
+    del reply["output_ids"]
+    reply["meta_info"]["finish_reason"] = {"type": "stop", "matched": "\n"}
+    assert read_sglang(reply, {2}, 2).ids == [9, 8] and read_sglang(reply, {2}, 2).finished
+    # cut at max_new_tokens
+    reply["meta_info"]["finish_reason"] = {"type": "length", "length": 2}
+    assert not read_sglang(reply, {2}, 2).finished
+
+    reply["meta_info"]["finish_reason"] = {"type": "abort", "message": "the request was aborted"}
+    with pytest.raises(EvuError, match="aborted the request: the request was aborted"):
+        read_sglang(reply, {2}, 2)
+    with pytest.raises(EvuError, match="no token ids") as caught:
+        read_sglang({"text": "ab", "meta_info": {}}, {2}, 2)
+    assert "\n" not in str(caught.value)
 
 
 # -- the correction ------------------------------------------------------------------------------
@@ -175,6 +216,11 @@ def test_the_torch_engine_is_not_weighted_and_a_served_one_is(light_tiny):
         ({"rollout_engine": "llama.cpp", "rollout_sync": "lora"}, "cannot load a new adapter"),
         ({"rollout_engine": "llama.cpp", "lora_r": 8}, "converts a plain checkpoint"),
         ({"rollout_url": "http://h:8000/v1"}, "not used by --rollout-engine torch"),
+        ({"rollout_engine": "sglang", "lora_r": 8}, "sglang needs --rollout-url"),
+        ({"rollout_engine": "sglang", "rollout_url": "http://h:30000/v1", "lora_r": 8}, "no /v1"),
+        ({"rollout_engine": "sglang", "rollout_url": "http://h:30000"}, "sglang syncs the policy as a LoRA"),
+        ({"rollout_engine": "sglang", "rollout_url": "http://h", "lora_r": 8, "rollout_sync": "snapshot"},
+         "snapshot with --rollout-engine sglang"),
         ({"rollout_sync": "lora"}, "samples the live model"),
     ],
 )  # fmt: skip
@@ -193,17 +239,21 @@ def test_each_engine_has_its_own_sync_route():
     assert GrpoConfig(rollout_engine="llama.cpp").served_sync() == "snapshot"
     openai = GrpoConfig(rollout_engine="openai", rollout_url="http://127.0.0.1:8000/v1", lora_r=8)
     assert openai.served_sync() == "lora" and openai.rollout_is_cap == 2.0
+    sglang = GrpoConfig(rollout_engine="sglang", rollout_url="http://127.0.0.1:30000", lora_r=8)
+    assert sglang.served_sync() == "lora"
 
 
 # -- a stand-in vLLM server ----------------------------------------------------------------------
 class StandIn:
-    """vLLM's LoRA routes and `/v1/completions`, answering each request with `GOOD` or `BAD` (by
-    its seed's parity) in the recorded layout; the server's log-probability of a reply's first
+    """vLLM's LoRA routes and `/v1/completions` (SGLang's root routes and `/generate` with
+    `flavour="sglang"`), answering each request with `GOOD` or `BAD` (by its seed's parity) in
+    the server's layout; the server's log-probability of a reply's first
     token is -30 (far below the trainer's: the weight is capped) and 0 for the others (above it:
-    the weight is below 1). It refuses a request for an adapter it has not loaded, as vLLM does."""
+    the weight is below 1). It refuses a request for an adapter it has not loaded, as both do."""
 
-    def __init__(self, tokenizer, delay: float = 0.15, api_key: str | None = None):
-        self.tokenizer, self.delay, self.api_key = tokenizer, delay, api_key
+    def __init__(self, tokenizer, delay: float = 0.15, api_key: str | None = None, flavour: str = "vllm"):
+        self.tokenizer, self.delay, self.api_key, self.flavour = tokenizer, delay, api_key, flavour
+        self.prefix = "/v1" if flavour == "vllm" else ""  # SGLang serves its routes at the root
         self.loaded: dict[str, str] = {}
         self.loads: list[tuple[str, str, str]] = []  # (name, path, sha256 of the adapter weights)
         self.unloads: list[str] = []
@@ -211,7 +261,7 @@ class StandIn:
         self.in_flight = self.most_in_flight = 0
         self.lock = threading.Lock()
         self.server = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}{self.prefix}"
         self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
 
     def __enter__(self) -> StandIn:
@@ -248,6 +298,22 @@ class StandIn:
                           "prompt_tokens_details": None}  # fmt: skip
         return 200, reply
 
+    def answer_sglang(self, body: dict) -> tuple[int, dict | str]:
+        """SGLang's `/generate` answer for one prompt (`GenerateReqInput` with `input_ids` and
+        `return_logprob`): `output_ids` with the EOS it ended on, and `meta_info`'s
+        `finish_reason` and `output_token_logprobs` as `[logprob, id, text]` entries."""
+        if body.get("lora_path") not in self.loaded:
+            return 400, {"error": {"message": f"LoRA adapter {body.get('lora_path')!r} is not loaded"}}
+        params = body["sampling_params"]
+        text = GOOD if params["sampling_seed"] % 2 == 0 else BAD
+        ids = self.reply_ids(text)
+        logprobs = [-30.0] + [0.0] * (len(ids) - 1)
+        meta = {"id": "0f3c", "finish_reason": {"type": "stop", "matched": ids[-1]},
+                "prompt_tokens": len(body["input_ids"]), "completion_tokens": len(ids), "cached_tokens": 0,
+                "output_token_logprobs": [[lp, i, None] for lp, i in zip(logprobs, ids, strict=True)],
+                "e2e_latency": self.delay}  # fmt: skip
+        return 200, {"text": text, "output_ids": ids, "meta_info": meta}
+
     def _handler(self) -> type[BaseHTTPRequestHandler]:
         stand_in = self
 
@@ -272,7 +338,7 @@ class StandIn:
         return Handler
 
     def route(self, path: str, body: dict) -> tuple[int, dict | str]:
-        if path == "/v1/load_lora_adapter":
+        if path == f"{self.prefix}/load_lora_adapter":
             weights = Path(body["lora_path"]) / "adapter_model.safetensors"
             assert (Path(body["lora_path"]) / "adapter_config.json").is_file() and weights.is_file()
             with self.lock:
@@ -280,44 +346,56 @@ class StandIn:
                 self.loads.append(
                     (body["lora_name"], body["lora_path"], hashlib.sha256(weights.read_bytes()).hexdigest())
                 )
+            if self.flavour == "sglang":  # LoadLoRAAdapterReqOutput
+                return 200, {"success": True, "error_message": "", "loaded_adapters": dict(self.loaded)}
             return 200, f"Success: LoRA adapter '{body['lora_name']}' added successfully."
-        if path == "/v1/unload_lora_adapter":
+        if path == f"{self.prefix}/unload_lora_adapter":
             with self.lock:
                 self.loaded.pop(body["lora_name"])
                 self.unloads.append(body["lora_name"])
+            if self.flavour == "sglang":
+                return 200, {"success": True, "error_message": "", "loaded_adapters": dict(self.loaded)}
             return 200, f"Success: LoRA adapter '{body['lora_name']}' removed successfully."
-        if path == "/v1/completions":
+        if path == {"vllm": "/v1/completions", "sglang": "/generate"}[self.flavour]:
             with self.lock:
                 self.requests.append((body, self.loads[-1][0] if self.loads else None))
                 self.in_flight += 1
                 self.most_in_flight = max(self.most_in_flight, self.in_flight)
             try:
                 time.sleep(self.delay)  # long enough for the other episodes' requests to arrive
-                return self.answer(body)
+                return self.answer(body) if self.flavour == "vllm" else self.answer_sglang(body)
             finally:
                 with self.lock:
                     self.in_flight -= 1
         return 404, {"object": "error", "message": f"no route {path}", "code": 404}
 
 
-def test_two_steps_on_a_stand_in_vllm_server(light_tiny, tmp_path):
-    """`--rollout-engine openai`: the adapter is saved and loaded before the first step and after
-    each update (a new name each time, the previous unloaded); every request names the adapter
-    loaded last and sends the program's prompt as the chat template's token ids; the episodes of
-    a step are in flight together; the server's log-probabilities reach the update, whose IS
-    figures follow from them."""
+#: Where each flavour's request names the adapter, holds its sampling settings and its prompt ids.
+ASKED = {
+    "vllm": lambda body: (body["model"], body, body["prompt"]),
+    "sglang": lambda body: (body["lora_path"], body["sampling_params"], body["input_ids"]),
+}
+
+
+@pytest.mark.parametrize(("flavour", "engine"), [("vllm", "openai"), ("sglang", "sglang")])
+def test_two_steps_on_a_stand_in_server(light_tiny, tmp_path, flavour, engine):
+    """`--rollout-engine openai` (vLLM) and `sglang`: the adapter is saved and loaded before the
+    first step and after each update (a new name each time, the previous unloaded); every request
+    names the adapter loaded last and sends the program's prompt as the chat template's token
+    ids; the episodes of a step are in flight together; the server's log-probabilities reach the
+    update, whose IS figures follow from them."""
     from transformers import AutoTokenizer
 
     import evu_programs as evu
     from evu_programs.testing.lightenv import LIGHT_SPEC
 
     tokenizer = AutoTokenizer.from_pretrained(light_tiny)
-    with StandIn(tokenizer) as server:
+    with StandIn(tokenizer, flavour=flavour) as server:
         result = evu.train_grpo(
             LIGHT_SPEC, VARIANT, out=tmp_path / "rl", split="seen", limit=1, base_model=light_tiny,
             steps=2, group=4, workers=4, max_steps=2, max_response=24, learning_rate=1e-2,
             lora_r=4, lora_targets=["q_proj", "v_proj"], keep_zero_advantage=True,
-            rollout_engine="openai", rollout_url=server.url,
+            rollout_engine=engine, rollout_url=server.url,
         )  # fmt: skip
 
     names = [name for name, _, _ in server.loads]
@@ -326,17 +404,22 @@ def test_two_steps_on_a_stand_in_vllm_server(light_tiny, tmp_path):
     assert server.loads[0][2] != server.loads[1][2] != server.loads[2][2]  # the updates reached it
     assert not (result.out / "adapters").exists()
 
-    bodies = [body for body, _ in server.requests]
-    assert all(body["model"] == latest for body, latest in server.requests)
-    assert {body["model"] for body in bodies} == {"policy-rl-v0001", "policy-rl-v0002"}
-    assert all(b["temperature"] == 0.8 and b["logprobs"] == 1 and b["return_token_ids"] for b in bodies)
-    assert all(b["top_p"] == 1.0 and b["top_k"] == -1 and b["min_p"] == 0.0 for b in bodies)
+    asked = [ASKED[flavour](body) for body, _ in server.requests]
+    assert all(adapter == latest for (adapter, _, _), (_, latest) in zip(asked, server.requests, strict=True))
+    assert {adapter for adapter, _, _ in asked} == {"policy-rl-v0001", "policy-rl-v0002"}
+    assert all(b["temperature"] == 0.8 and b["top_p"] == 1.0 and b["top_k"] == -1 and b["min_p"] == 0.0
+               for _, b, _ in asked)  # fmt: skip
+    if flavour == "vllm":
+        assert all(b["logprobs"] == 1 and b["return_token_ids"] for b, _ in server.requests)
+    else:
+        assert all(b["return_logprob"] is True for b, _ in server.requests)
+        assert len({b["sampling_seed"] for _, b, _ in asked}) == len(asked)  # each its episode's seed
     assert server.most_in_flight >= 2  # no lock around a request: the step's episodes overlap
 
     lines = [json.loads(line) for line in (result.out / "rollouts.jsonl").read_text().splitlines()]
     calls = [c for line in lines for s in line["episode"]["trajectory"] for c in s["calls"]]
-    assert len(calls) == len(bodies) and {c["completion"] for c in calls} <= {GOOD, BAD}
-    prompts = [b["prompt"] for b in bodies]
+    assert len(calls) == len(asked) and {c["completion"] for c in calls} <= {GOOD, BAD}
+    prompts = [ids for _, _, ids in asked]
     for call in calls:  # the prompt went as the ids the checkpoint's own chat template gives
         ids = tokenizer.apply_chat_template(call["messages"], add_generation_prompt=True, return_dict=True)
         assert list(ids["input_ids"]) in prompts
@@ -352,7 +435,7 @@ def test_two_steps_on_a_stand_in_vllm_server(light_tiny, tmp_path):
         assert 2 * len(mine) / tokens < point.is_weight < 2 * len(mine) / tokens + 1 - len(mine) / tokens
         assert point.logprob_gap is not None and point.logprob_gap > 0
     config = json.loads((result.out / "train_config.json").read_text())
-    assert config["settings"]["rollout_engine"] == "openai" and config["settings"]["rollout_is_cap"] == 2.0
+    assert config["settings"]["rollout_engine"] == engine and config["settings"]["rollout_is_cap"] == 2.0
 
 
 def test_an_unreachable_server_stops_the_run_in_one_line(light_tiny, tmp_path):
