@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import statistics
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -214,13 +215,26 @@ def _measures(annotated: dict[str, Any]) -> str:
     return "; ".join(p for p in parts if p) or "no path measures"
 
 
+def _step_time(trained: dict[str, Any]) -> str:
+    """A training stage's time a step: the median over its loss log's timed steps (read from the
+    model folder, so a run resumed across invocations, or slowed by another job for a while, is
+    not misread), else the stage's own mean."""
+    from evu_programs.train.losslog import read_loss_log, step_seconds  # transformers: not at import
+
+    log = Path(trained["model"]) / "loss.jsonl" if trained.get("model") else None
+    timed = step_seconds(read_loss_log(log)) if log is not None and log.is_file() else []
+    if timed:
+        return f"median {statistics.median(timed):.2f} s/step over {len(timed)} timed steps"
+    return f"{trained.get('s_per_step', 'n/a')} s/step"
+
+
 def _trained(config: SftCompareConfig, stages: dict[str, Any], arm: str) -> list[str]:
     out = []
     for seed in config.seeds:
         trained = stages.get(f"train/{arm}/seed-{seed}", {})
         losses = trained.get("losses") or []
         loss = f"loss {losses[0]:.3f} -> {losses[-1]:.3f}" if losses else "no loss recorded"
-        out.append(f"seed {seed}: {len(losses)} steps, {loss}, {trained.get('s_per_step', 'n/a')} s/step")
+        out.append(f"seed {seed}: {len(losses)} steps, {loss}, {_step_time(trained)}")
     return out
 
 

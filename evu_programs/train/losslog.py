@@ -11,7 +11,7 @@ from typing import Any
 from pydantic import BaseModel
 from transformers import TrainerCallback
 
-__all__ = ["LossPoint", "LossLog", "read_loss_log"]
+__all__ = ["LossPoint", "LossLog", "read_loss_log", "step_seconds"]
 
 
 class LossPoint(BaseModel):
@@ -72,3 +72,14 @@ def read_loss_log(path: str | Path) -> list[LossPoint]:
     """The points of a loss log written by `LossLog`."""
     lines = Path(path).read_text(encoding="utf-8").splitlines()
     return [LossPoint(**json.loads(line)) for line in lines if line.strip()]
+
+
+def step_seconds(points: list[LossPoint]) -> list[float]:
+    """The wall time of each timed step: the gap to the step before it in the same invocation
+    (`seconds` restarts at a resume, so the first step of each invocation, which also holds the
+    start, is left out)."""
+    return [
+        round(p.seconds - q.seconds, 3)
+        for q, p in zip(points, points[1:], strict=False)
+        if p.step == q.step + 1 and p.seconds > q.seconds
+    ]

@@ -214,3 +214,20 @@ def test_the_report_states_the_steps_each_seed_trained():
     line = _context(load_config(env="alfworld", variants=["react"], epochs=3), stages)[0]
     assert "; 3 epoch(s) (" in line and "seed 0: 666 steps, loss 1.400 -> 0.100, 4.1 s/step" in line
     assert "; 30 steps (" in _context(load_config(env="alfworld", variants=["react"]), stages)[0]
+
+
+def test_the_report_times_a_step_from_the_loss_log(tmp_path):
+    """A training stage's s/step is the median of its loss log's timed steps: a resume (the clock
+    restarts) and a paused step (another job, a SIGSTOP) do not move it, unlike the mean."""
+    from evu_programs.experiment.report import _context
+    from evu_programs.train.losslog import LossPoint, step_seconds
+
+    clock = [4.0 * i for i in range(1, 6)] + [3.0, 7.0, 11.0, 1811.0, 1815.0]  # resumed at step 6
+    points = [LossPoint(step=i, loss=1.0, seconds=s) for i, s in enumerate(clock, start=1)]
+    assert step_seconds(points) == [4.0] * 4 + [4.0, 4.0, 1800.0, 4.0]
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "loss.jsonl").write_text("".join(p.model_dump_json() + "\n" for p in points))
+    stages = {"train/react/seed-0": {"losses": [1.0] * 10, "s_per_step": 183.5, "model": str(model)}}
+    line = _context(load_config(env="alfworld", variants=["react"]), stages)[0]
+    assert "seed 0: 10 steps, loss 1.000 -> 1.000, median 4.00 s/step over 8 timed steps" in line
