@@ -20,6 +20,8 @@ checkpoint the SFT comparison trained (`benchmarks/sft_compare.py --work W` leav
    `--budget-min` minutes (counted from the invocation's start) and goes on to nothing else; the
    next invocation with the same `--work` resumes it from that checkpoint (the settings must be
    the same), then runs the estimators after it. A finished run is not played again.
+4. a checkpoint is played with the prompts it was trained on: `--adapter brief --history 2` for
+   the SFT comparison's CPU-scale checkpoints (its `--adapter brief --history 2`).
 
 Every step prints reward, success, invalid rate, KL, loss and s/step split into rollout and
 update; the end prints one row per finished estimator: reward over the first and last third of
@@ -29,7 +31,7 @@ the steps, the invalid rate, and the held-out success before and after with Wils
         [--estimators grpo,gigpo,ppo] [--recipe paper|none] [--variant react+evu] [--steps 10]
         [--group 4] [--tasks-per-step 2] [--max-steps 8] [--max-response 160] [--lr 1e-6]
         [--heldout 12] [--workers 1] [--task-types pick_and_place_simple,...]
-        [--rollout-engine torch|llama.cpp] [--budget-min 90]
+        [--rollout-engine torch|llama.cpp] [--budget-min 90] [--adapter text|brief] [--history N]
 
 Threads: EVU_LOCAL_THREADS (default here 1, so that another job can use the second core)."""
 
@@ -144,6 +146,7 @@ def play(args: argparse.Namespace, estimator: str, work: Path, deadline: float) 
             recipe=args.recipe, estimator=estimator, steps=args.steps, group=args.group,
             tasks_per_step=args.tasks_per_step, max_steps=args.max_steps, max_response=args.max_response,
             learning_rate=args.lr, workers=args.workers, rollout_engine=args.rollout_engine,
+            adapter=args.adapter, history=args.history,
             gradient_checkpointing=args.gradient_checkpointing, checkpoint_every=1,
             on_step=on_step, on_eval=on_eval, resume=resume,
         )  # fmt: skip
@@ -163,6 +166,9 @@ def main() -> None:
     parser.add_argument("--estimators", default=",".join(ESTIMATORS), help="comma-separated, run in order")
     parser.add_argument("--recipe", default="paper", help="paper (verl-agent's reward and loss) or none")
     parser.add_argument("--variant", default="react+evu")
+    parser.add_argument("--adapter", default="text", help="prompt form: text, or brief for a checkpoint "
+                        "trained on it (the SFT comparison's --adapter brief)")  # fmt: skip
+    parser.add_argument("--history", type=int, default=None, help="past turns each prompt keeps")
     parser.add_argument("--task-types", default=None, help="ALFWorld task types (default: all)")
     parser.add_argument("--train-per-type", type=int, default=17)
     parser.add_argument("--eval-per-type", type=int, default=2)

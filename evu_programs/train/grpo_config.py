@@ -115,7 +115,8 @@ class GRPOSettings(BaseModel):
     rollout_sync: Literal["auto", "snapshot", "lora"] = Field(
         default="auto",
         description="how a served engine gets the new weights: snapshot (a GGUF of the whole model, "
-        "llama.cpp's) or lora (the saved adapter loaded by the server, openai's); auto: the engine's own",
+        "llama.cpp's) or lora (the saved adapter loaded by the server, openai's and sglang's); auto: "
+        "the engine's own",
     )
     rollout_adapters: PathText | None = Field(
         default=None,
