@@ -43,11 +43,19 @@ CONTEXT_SETTINGS = ("own", "belief", "interleaved")
 EXPERT_OPTIONS = ("expert", "expert_failure_rate", "expert_seed")
 
 
+#: Settings left out of a stage's identity while unset: every stage made before they existed was
+#: made so, and stays found.
+LEFT_OUT_UNSET = frozenset({"filler_tokenizer"})
+
+
 def stage_identity(config: BaseModel, **replaced: Any) -> dict[str, Any]:
     """What identifies a stage played from `config`: its JSON dump without the settings that
-    only change how fast or where calls are cached (`runs.config.OPERATIONAL`), with
-    `replaced` on top (a path by the identity of the stage that wrote it)."""
-    return {**config.model_dump(mode="json", exclude=set(OPERATIONAL)), **replaced}
+    only change how fast or where calls are cached (`runs.config.OPERATIONAL`) and those of
+    `LEFT_OUT_UNSET` that are unset, with `replaced` on top (a path by the identity of the stage
+    that wrote it)."""
+    dump = config.model_dump(mode="json", exclude=set(OPERATIONAL))
+    kept = {k: v for k, v in dump.items() if not (k in LEFT_OUT_UNSET and v is None)}
+    return {**kept, **replaced}
 
 
 class SharedProbeSettings(BaseModel):
@@ -200,13 +208,23 @@ class SftCompareConfig(BaseModel):
         return options
 
     # -- each stage's config ---------------------------------------------------------------------
+    def filler_tokenizer(self, arm: str, annotator: str) -> str | None:
+        """The base model in whose tokens an arm that writes the filler has it matched to EVU's
+        fields (the loss counts tokens); None for every other arm, whose annotation does not
+        change with it."""
+        from evu_programs.export.grounded.filler import FILLER_FIELD
+        from evu_programs.program.variants import get_variant
+
+        writes = FILLER_FIELD in get_variant(arm.partition("@")[0]).fields
+        return self.base_model if writes and annotator == "env" else None
+
     def annotate_config(self, arm: str) -> AnnotateConfig:
         """The expert annotation of the train tasks under `arm`."""
         return AnnotateConfig(
             variant=arm, env=self.env, split=self.train_split, annotator=self.annotator,
             model=self.annotator_model if self.annotator == "lm" else None, limit=self.train_limit,
             mode=self.mode, history=self.history, env_options=self.annotation_env_options(),
-            adapter=self.adapter,
+            adapter=self.adapter, filler_tokenizer=self.filler_tokenizer(arm, self.annotator),
         )  # fmt: skip
 
     def probe_set_config(self, arm: str) -> AnnotateConfig:
@@ -215,7 +233,7 @@ class SftCompareConfig(BaseModel):
         return AnnotateConfig(
             variant=arm, env=self.env, split=self.eval_split, annotator="env", limit=self.eval_limit,
             mode=self.mode, history=self.history, env_options=self.annotation_env_options(),
-            adapter=self.adapter,
+            adapter=self.adapter, filler_tokenizer=self.filler_tokenizer(arm, "env"),
         )  # fmt: skip
 
     def sft_config(self, data: str, seed: int) -> SftConfig:

@@ -29,7 +29,7 @@ from evu_programs.envs.scienceworld.expert import DEFAULT_FAILURE_RATE as SW_FAI
 from evu_programs.errors import EvuError
 from evu_programs.export.annotate_config import ANNOTATORS, AnnotateConfig, annotate_config
 from evu_programs.export.grounded import ENV_ANNOTATOR, NoLM, env_facts
-from evu_programs.export.grounded.filler import with_filler
+from evu_programs.export.grounded.filler import TokenCount, with_filler
 from evu_programs.fileio import write_atomic
 from evu_programs.lm.configure import describe_lm
 from evu_programs.program.annotate import AnnotatingProgram
@@ -139,7 +139,8 @@ def _env_writer(cfg: AnnotateConfig, spec: EnvSpec, model: Any) -> tuple[Annotat
     env_facts(spec)  # an env without grounded facts is refused before anything starts
     options = {**ENV_ANNOTATOR_OPTIONS.get(spec.name, {}), **cfg.env_options}
     cfg = cfg.model_copy(update={"env_cache": False, "env_options": options})
-    return cfg, with_filler(ENV_ANNOTATOR), NoLM(ENV_ANNOTATOR.name)  # + react+filler's field
+    measure = TokenCount(cfg.filler_tokenizer) if cfg.filler_tokenizer else len
+    return cfg, with_filler(ENV_ANNOTATOR, measure), NoLM(ENV_ANNOTATOR.name)  # + react+filler's field
 
 
 def _annotating_program(cfg: AnnotateConfig, spec: EnvSpec, chosen: Variant, model: Any,
@@ -226,7 +227,7 @@ def annotate(
     try:
         settings = cfg.model_dump(
             exclude=set(ProgramConfig.model_fields)
-            | {"model", "annotator", "split", "program", "program_hash"}
+            | {"model", "annotator", "filler_tokenizer", "split", "program", "program_hash"}
         )
         result = run(split=cfg.split, out=out, program=program, model=lm, tasks=tasks, resume=resume,
                      on_episode=on_episode, on_start=on_start, **settings)  # fmt: skip

@@ -35,12 +35,19 @@ class AnnotateConfig(RunConfig):
     annotator: Literal["lm", "env"] = Field(
         default="lm", description="lm: an LM writes the other fields; env: the env's true state does (no LM)"
     )
+    filler_tokenizer: str | None = Field(
+        default=None,
+        description="--annotator env: match react+filler's filler to EVU's fields in this base model's "
+        "tokens (a name or checkpoint folder; the loss counts tokens); none: in characters",
+    )
 
 
 def annotate_config(config: AnnotateConfig | None = None, **overrides: Any) -> AnnotateConfig:
     """`config`, then `overrides` (any `AnnotateConfig` field), as one validated config."""
     values = {**(config.model_dump() if config else {}), **overrides}
     found: AnnotateConfig = validated(AnnotateConfig, **values)  # an unknown annotator: one line
+    if found.filler_tokenizer and found.annotator != "env":
+        raise EvuError("--filler-tokenizer sizes the env annotator's filler: it needs --annotator env")
     if found.planner != "none":
         raise EvuError(f"annotate plays the expert's path: --planner {found.planner} is not used there")
     return found

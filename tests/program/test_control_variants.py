@@ -51,3 +51,36 @@ def test_the_filler_says_nothing_and_matches_evus_length(tmp_path):
         added = [evu_length(s.fields) for s in e.trajectory]
         assert abs(sum(padded) / sum(added) - 1) <= 0.10
         assert [s.fields["thought"] for s in f.trajectory] == [s.fields["thought"] for s in e.trajectory]
+
+
+def test_the_filler_can_match_evus_length_in_a_models_tokens(tmp_path):
+    """`filler_tokenizer`: the filler is sized in the trained model's tokens (the unit the loss
+    counts), not characters; a measure other than `len` sizes `filler_text` in its own unit, and
+    `len` keeps the character sizing as it was."""
+    from evu_programs.errors import EvuError
+    from evu_programs.export.annotate_config import annotate_config
+    from evu_programs.export.grounded.filler import TokenCount
+    from tests.helpers import build_tiny_base
+
+    def words(text: str) -> int:
+        return len(text.split())
+
+    assert words(filler_text("task-1", 7, words)) == 7
+    assert filler_text("task-1", 120, len) == filler_text("task-1", 120)
+
+    tasks = LIGHT_SPEC.tasks("seen")[:3]
+    common = dict(env=LIGHT_SPEC, tasks=tasks, annotator="env")
+    evu_run = evu.annotate("react+evu", out=tmp_path / "evu", **common)
+    # a tokenizer that knows EVU's words and not the filler's: characters would mismatch badly
+    texts = [str(v) for r in evu_run.kept for s in r.trajectory for v in s.fields.values()]
+    base = build_tiny_base(texts * 20, tmp_path / "base", vocab_size=600)
+    count = TokenCount(str(base))
+    filler = evu.annotate("react+filler", out=tmp_path / "filler", filler_tokenizer=str(base), **common)
+    by_chars = evu.annotate("react+filler", out=tmp_path / "chars", **common)
+    for f, c, e in zip(filler.kept, by_chars.kept, evu_run.kept, strict=True):
+        added = sum(evu_length(s.fields, count) for s in e.trajectory)
+        tokens = sum(count(f"Filler: {s.fields['filler']}\n") for s in f.trajectory)
+        chars = sum(count(f"Filler: {s.fields['filler']}\n") for s in c.trajectory)
+        assert abs(tokens / added - 1) <= 0.10 < abs(chars / added - 1)
+    with pytest.raises(EvuError, match="needs --annotator env"):
+        annotate_config(variant="react+filler", filler_tokenizer=str(base))
