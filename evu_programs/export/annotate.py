@@ -225,9 +225,9 @@ def annotate(
     cfg, writer, lm = _env_writer(cfg, spec, lm)
     program = _annotating_program(cfg, spec, chosen, lm, writer)
     try:
+        own = set(AnnotateConfig.model_fields) - set(RunConfig.model_fields)  # annotate's alone
         settings = cfg.model_dump(
-            exclude=set(ProgramConfig.model_fields)
-            | {"model", "annotator", "filler_tokenizer", "split", "program", "program_hash"}
+            exclude=set(ProgramConfig.model_fields) | own | {"model", "split", "program", "program_hash"}
         )
         result = run(split=cfg.split, out=out, program=program, model=lm, tasks=tasks, resume=resume,
                      on_episode=on_episode, on_start=on_start, **settings)  # fmt: skip

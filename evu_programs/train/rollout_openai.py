@@ -37,7 +37,7 @@ from typing import Any
 
 from evu_programs.errors import EvuError
 from evu_programs.settings import ROLLOUT_API_KEY
-from evu_programs.train.rollout_served import UNKNOWN, ServedCompletion, ServedPolicy, post_json
+from evu_programs.train.rollout_served import UNKNOWN, ServedCompletion, ServedPolicy, post_json, with_eos
 
 __all__ = ["OpenAIPolicy", "read_completion"]
 
@@ -172,7 +172,6 @@ def read_completion(reply: dict[str, Any], eos: set[int], eos_id: int | None = N
     reason = choice.get("finish_reason")
     if reason == "stop" and choice.get("stop_reason") is None and eos_id is not None:
         if not ids or ids[-1] not in eos:
-            ids.append(int(eos_id))
-            logprobs = [*logprobs, UNKNOWN] if logprobs else []
+            ids, logprobs = with_eos(ids, logprobs, eos_id)
     finished = reason == "stop" or (bool(ids) and ids[-1] in eos)
     return ServedCompletion(ids, logprobs, finished)

@@ -47,6 +47,7 @@ __all__ = [
     "LlamaCppPolicy",
     "post_json",
     "align_logprobs",
+    "with_eos",
     "read_llama_cpp",
 ]
 
@@ -91,6 +92,12 @@ def align_logprobs(ids: list[int], reported: list[tuple[int, float]]) -> list[fl
             break
         out[at], at = logprob, at + 1
     return out if any(not math.isnan(v) for v in out) else []
+
+
+def with_eos(ids: list[int], logprobs: list[float], eos_id: int) -> tuple[list[int], list[float]]:
+    """`ids` with the EOS a server stopped on but left out appended (torch's output keeps it),
+    and `logprobs` with an unknown entry for it (still [] when none was reported)."""
+    return [*ids, int(eos_id)], [*logprobs, UNKNOWN] if logprobs else []
 
 
 class ServedPolicy(PolicyLM):
@@ -200,7 +207,6 @@ def read_llama_cpp(reply: dict[str, Any], eos: int | None, limit: int) -> Served
             reported.append((int(entry["id"]), float(entry["logprob"])))
     logprobs = align_logprobs(ids, reported)
     if reply.get("stop_type") == "eos" and eos is not None:
-        ids.append(int(eos))
-        logprobs = [*logprobs, UNKNOWN] if logprobs else []
+        ids, logprobs = with_eos(ids, logprobs, eos)
     finished = reply.get("stop_type") != "limit" and len(ids) < limit
     return ServedCompletion(ids, logprobs, finished)

@@ -27,7 +27,7 @@ from typing import Any
 
 from evu_programs.errors import EvuError
 from evu_programs.train.rollout_openai import OpenAIPolicy
-from evu_programs.train.rollout_served import UNKNOWN, ServedCompletion, align_logprobs, post_json
+from evu_programs.train.rollout_served import ServedCompletion, align_logprobs, post_json, with_eos
 
 __all__ = ["SGLangPolicy", "read_sglang"]
 
@@ -91,7 +91,6 @@ def read_sglang(reply: Any, eos: set[int], eos_id: int | None = None) -> ServedC
     matched = finish.get("matched") if isinstance(finish, dict) else None
     if kind == "stop" and isinstance(matched, int) and matched in eos and eos_id is not None:
         if not ids or ids[-1] not in eos:
-            ids.append(int(eos_id))
-            logprobs = [*logprobs, UNKNOWN] if logprobs else []
+            ids, logprobs = with_eos(ids, logprobs, eos_id)
     finished = kind == "stop" or (bool(ids) and ids[-1] in eos)
     return ServedCompletion(ids, logprobs, finished)
