@@ -131,7 +131,7 @@ def _breakdown(file: Path, calls: list[dict[str, Any]]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--base", default="smollm2-135m")
-    parser.add_argument("--dtypes", default="f16,q8_0", help="GGUF dtypes to play: f16, f32, q8_0")
+    parser.add_argument("--dtypes", default="f16,q8_0", help="GGUF dtypes: f16, f32, q8_0, q5_0, q4_0")
     parser.add_argument("--env", default="alfworld")
     parser.add_argument("--variant", default="react+evu")
     parser.add_argument("--max-steps", type=int, default=6)

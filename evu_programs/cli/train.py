@@ -126,7 +126,7 @@ def export_gguf_command(
         Path, typer.Argument(help="a Llama checkpoint folder (train-sft's OUT, or a base)")
     ],
     out: Annotated[Path, typer.Option(help="the GGUF file to write")],
-    dtype: Annotated[str, typer.Option(help="f16, f32 or q8_0")] = "f16",
+    dtype: Annotated[str, typer.Option(help="f16, f32, q8_0, q5_0 or q4_0")] = "f16",
     overwrite: Annotated[bool, typer.Option(help="replace OUT even when it is not a GGUF of ours")] = False,
 ) -> None:
     """Write CHECKPOINT as one GGUF file; run it on llama.cpp with `--model gguf:OUT`."""

@@ -2,9 +2,9 @@
 
 `hf_to_gguf(DIR, OUT)` writes the checkpoint's hyperparameters, tokenizer (byte-level BPE as
 llama.cpp's `gpt2` model: tokens, token types, merges, special ids, chat template) and weights
-(f16 by default; f32, or q8_0 for the 2-D matrices) with the `gguf` package. `gguf_of(DIR)`
-keeps that file next to the checkpoint (`DIR/model-f16.gguf`) and rewrites it only when the
-weights are newer.
+(f16 by default; f32, or q8_0, q5_0 or q4_0 blocks for the 2-D matrices) with the `gguf`
+package. `gguf_of(DIR)` keeps that file next to the checkpoint (`DIR/model-f16.gguf`) and
+rewrites it only when the weights are newer.
 
 Two layout facts matter. transformers applies rotary embeddings to the two halves of each head
 ("rotate half") while llama.cpp's llama graph rotates adjacent pairs, so the rows of every head
@@ -30,7 +30,7 @@ from evu_programs.fileio import atomic_target, claim_output
 
 __all__ = ["DTYPES", "GGUF_MARK", "gguf_of", "hf_to_gguf", "written_by_us"]
 
-DTYPES = ("f16", "f32", "q8_0")
+DTYPES = ("f16", "f32", "q8_0", "q5_0", "q4_0")
 #: The note every GGUF file of ours carries (key `general.generated_by`; `written_by_us` reads it).
 GGUF_MARK = "evu_programs.gguf_export"
 _MARK_KEY = "general.generated_by"
@@ -149,8 +149,8 @@ def _target_type(array: Any, dtype: str) -> tuple[Any, Any]:
 
     if array.ndim < 2 or dtype == "f32":
         return array.astype(np.float32), None
-    if dtype == "q8_0" and array.shape[-1] % _Q8_BLOCK == 0:
-        qtype = gguf.GGMLQuantizationType.Q8_0
+    if dtype.startswith("q") and array.shape[-1] % _Q8_BLOCK == 0:  # all three use 32-wide blocks
+        qtype = getattr(gguf.GGMLQuantizationType, dtype.upper())
         return gguf.quants.quantize(array.astype(np.float32), qtype), qtype
     return array.astype(np.float16), None
 
@@ -159,7 +159,8 @@ def _file_type(dtype: str) -> int:
     import gguf
 
     return int({"f32": gguf.LlamaFileType.ALL_F32, "f16": gguf.LlamaFileType.MOSTLY_F16,
-                "q8_0": gguf.LlamaFileType.MOSTLY_Q8_0}[dtype])  # fmt: skip
+                "q8_0": gguf.LlamaFileType.MOSTLY_Q8_0, "q5_0": gguf.LlamaFileType.MOSTLY_Q5_0,
+                "q4_0": gguf.LlamaFileType.MOSTLY_Q4_0}[dtype])  # fmt: skip
 
 
 def written_by_us(path: str | Path) -> bool:
@@ -176,7 +177,8 @@ def written_by_us(path: str | Path) -> bool:
 def hf_to_gguf(hf_dir: str | Path, out: Path, *, dtype: str = "f16", overwrite: bool = False) -> Path:
     """Write the Llama checkpoint in `hf_dir` as the GGUF file `out` and return `out`.
 
-    `dtype`: f16 (default), f32, or q8_0 (2-D weights in 8-bit blocks; norms stay f32). A file
+    `dtype`: f16 (default), f32, or q8_0, q5_0, q4_0 (2-D weights in 8-, 5- or 4-bit blocks of
+    32; norms stay f32; 4 bits change some greedy choices of a 135M model). A file
     already at `out` is replaced only when this function wrote it (or `overwrite`). Raises
     `EvuError` (one line) for a missing checkpoint, another architecture or tokenizer, or a
     file it must not replace; `MissingDependencyError` without the `train` extra."""

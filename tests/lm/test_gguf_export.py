@@ -264,11 +264,17 @@ def test_gguf_of_writes_once_and_again_when_the_weights_change(checkpoint, tmp_p
 
 
 @pytest.mark.local_model
-def test_a_q8_0_file_serves_and_its_server_stops(checkpoint, tmp_path, hf):
+@pytest.mark.parametrize("dtype", ["q8_0", "q4_0"])
+def test_a_quantized_file_serves_and_its_server_stops(checkpoint, tmp_path, hf, dtype):
+    import gguf
+
     from evu_programs.lm.local import local_server_url, stop_local_server
     from evu_programs.lm.local_models import gguf_model
 
-    served = gguf_model(hf_to_gguf(checkpoint, tmp_path / "tiny-q8.gguf", dtype="q8_0"))
+    file = hf_to_gguf(checkpoint, tmp_path / f"tiny-{dtype}.gguf", dtype=dtype)
+    kinds = {t.name: t.tensor_type.name for t in gguf.GGUFReader(str(file)).tensors}
+    assert kinds["blk.0.attn_q.weight"] == dtype.upper() and kinds["output_norm.weight"] == "F32"
+    served = gguf_model(file)
     url = local_server_url(served)
     ids = hf[1]("look around", add_special_tokens=False)["input_ids"]
     got = _post(url, "/completion", {"prompt": ids, "n_predict": 4, "temperature": 0, "return_tokens": True})
