@@ -50,8 +50,10 @@ def _play(model: str, adapter: str, args: argparse.Namespace, out: Path, cache: 
     if args.history is not None:
         command += ["--history", str(args.history)]
     started = time.perf_counter()
-    subprocess.run(command, check=False, env={**os.environ, "EVU_CACHE_DIR": str(cache)})
+    done = subprocess.run(command, check=False, env={**os.environ, "EVU_CACHE_DIR": str(cache)})
     elapsed = time.perf_counter() - started
+    if not (out / "episodes.jsonl").is_file():  # the run's own one-line error is printed above
+        raise SystemExit(f"the {model} run wrote no episodes (exit {done.returncode}); nothing to compare")
     records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines() if line.strip()]
     steps = sum(r["steps"] for r in records) or 1
     return {

@@ -16,6 +16,7 @@ from typing import Any
 from evu_programs.experiment.config import SftCompareConfig
 from evu_programs.experiment.metrics import EvalRow
 from evu_programs.fileio import write_atomic
+from evu_programs.lm.ref import ModelRef
 from evu_programs.results.metrics import fisher_exact
 
 __all__ = [
@@ -221,7 +222,8 @@ def _step_time(trained: dict[str, Any]) -> str:
     not misread), else the stage's own mean."""
     from evu_programs.train.losslog import read_loss_log, step_seconds  # transformers: not at import
 
-    log = Path(trained["model"]) / "loss.jsonl" if trained.get("model") else None
+    folder = ModelRef.parse(trained["model"]).path if trained.get("model") else None  # `hf:DIR`
+    log = folder / "loss.jsonl" if folder is not None else None
     timed = step_seconds(read_loss_log(log)) if log is not None and log.is_file() else []
     if timed:
         return f"median {statistics.median(timed):.2f} s/step over {len(timed)} timed steps"

@@ -228,6 +228,6 @@ def test_the_report_times_a_step_from_the_loss_log(tmp_path):
     model = tmp_path / "model"
     model.mkdir()
     (model / "loss.jsonl").write_text("".join(p.model_dump_json() + "\n" for p in points))
-    stages = {"train/react/seed-0": {"losses": [1.0] * 10, "s_per_step": 183.5, "model": str(model)}}
+    stages = {"train/react/seed-0": {"losses": [1.0] * 10, "s_per_step": 183.5, "model": f"hf:{model}"}}
     line = _context(load_config(env="alfworld", variants=["react"]), stages)[0]
     assert "seed 0: 10 steps, loss 1.000 -> 1.000, median 4.00 s/step over 8 timed steps" in line
