@@ -155,8 +155,8 @@ class SftCompareConfig(BaseModel):
     gguf_dtype: Literal["q8_0", "f16", "q4_0"] = Field(
         default="q8_0",
         description="the GGUF weights of --eval-engine llama.cpp: q8_0 (8-bit blocks; 1.3x as fast "
-        "a step as f16 here, the same actions in benchmarks/gguf_engine.py), f16, or q4_0 (faster "
-        "again, but it changes some of a 135M model's actions: docs/models.md)",
+        "a step as f16 here, the same actions in benchmarks/gguf_engine.py), f16, or q4_0 (for larger "
+        "models: a 135M checkpoint solved 3/20 held-out games as q4_0 against 12/20 as q8_0, docs/models.md)",
     )
     workers: int = Field(default=1, ge=1, description="held-out episodes played in parallel")
     backend: Literal["threads", "ray"] = Field(default="threads", description="threads or ray")
