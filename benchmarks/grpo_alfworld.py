@@ -6,8 +6,9 @@ checkpoint the SFT comparison trained (`benchmarks/sft_compare.py --work W` leav
 `W/experiment/train/react+evu/seed-0/model`), or any `hf:DIR`.
 
 1. `--train-per-type` and `--eval-per-type` planner-checked games per task type (the six, or
-   `--task-types`) are generated under `WORK/alfworld-data` (reused when `--data` names an
-   existing folder, e.g. the SFT comparison's, so the held-out games are the ones it evaluated on);
+   `--task-types`) are generated under `WORK/alfworld-data`; a `--data` folder that already holds
+   generated games of a split (e.g. the SFT comparison's) is used as it is, whatever the counts
+   say, so the held-out games are the ones it evaluated on and none of its games is replaced;
 2. for each of `--estimators` (default: grpo, gigpo, ppo), one run of
    `evu.train_grpo("alfworld", VARIANT, base_model=SFT, recipe=...)` in `WORK/<estimator>`:
    `--recipe paper` (the default) is verl-agent's reward (10 x won on every step's sample, the
@@ -60,6 +61,19 @@ ESTIMATORS = ("grpo", "gigpo", "ppo")
 
 class OutOfTime(Exception):
     """Raised from a step's callback when the next step would pass the invocation's budget."""
+
+
+def split_games(
+    data: Path, per_type: int, split: str, seed: int, types: list[str] | None, *, reuse: bool
+) -> int:
+    """The number of games of `split` in `data`. A folder named by `--data` that already holds
+    generated games of the split (e.g. the SFT comparison's) is used as it is, whatever
+    `--train-per-type` / `--eval-per-type` say: generating again would replace its games, and
+    the comparison's held-out games with them. Otherwise the games are generated (or reused)."""
+    made = sorted(data.glob(f".generated-{split}-*"))
+    if reuse and made:
+        return int(made[0].read_text())
+    return _games(data, per_type, split, seed=seed, types=types)
 
 
 def interval(point: Any) -> str:
@@ -200,8 +214,8 @@ def main() -> None:
     data = args.data or work / "alfworld-data"
     data.mkdir(parents=True, exist_ok=True)
     types = args.task_types.split(",") if args.task_types else None
-    n_train = _games(data, args.train_per_type, "train", seed=1, types=types)
-    n_eval = _games(data, args.eval_per_type, "unseen", seed=2, types=types)
+    n_train = split_games(data, args.train_per_type, "train", 1, types, reuse=args.data is not None)
+    n_eval = split_games(data, args.eval_per_type, "unseen", 2, types, reuse=args.data is not None)
     os.environ["ALFWORLD_DATA"] = str(data)
     say(
         f"work dir: {work}  data: {data} ({n_train} train, {n_eval} unseen games)  "
