@@ -21,7 +21,7 @@ from evu_programs.program.config import PathText, ProgramConfig, TaskChoice
 from evu_programs.train.grpo_advantage import ESTIMATORS
 from evu_programs.train.placement import Placement
 from evu_programs.train.precision import check_precision
-from evu_programs.train.recipes import with_recipe
+from evu_programs.train.recipes import RECIPES, with_recipe
 from evu_programs.train.reporting import ReportTo
 
 __all__ = ["GRPOSettings", "GrpoConfig", "PAPER_SETTINGS", "ADAPTER_ENGINES"]
@@ -178,8 +178,13 @@ class GRPOSettings(BaseModel):
         return value
 
     def departures(self) -> dict[str, tuple[object, object]]:
-        """The paper's settings this run changed: name -> (paper, this run)."""
-        return {k: (v, getattr(self, k)) for k, v in PAPER_SETTINGS.items() if getattr(self, k) != v}
+        """The paper's settings this run changed: name -> (paper, this run). The paper's are its
+        table (`PAPER_SETTINGS`) and what `--recipe paper` adds to it (verl-agent's reward, 16
+        tasks per step, gradient checkpointing, ...), so a run that overrides the recipe lists
+        those too."""
+        recipe = {k: v for k, v in RECIPES["paper"]["rl"].items() if k in type(self).model_fields}
+        paper = {**PAPER_SETTINGS, **recipe}
+        return {k: (v, getattr(self, k)) for k, v in paper.items() if getattr(self, k) != v}
 
 
 class GrpoConfig(GRPOSettings, Placement, TaskChoice, ProgramConfig):

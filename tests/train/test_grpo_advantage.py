@@ -172,6 +172,13 @@ def test_the_paper_recipe_fills_what_is_not_given():
     assert GrpoConfig().reward == "ours" and GrpoConfig().loss_agg == "seq-mean"
     again = GrpoConfig(**GrpoConfig(recipe="paper", loss_agg="seq-mean").model_dump())
     assert again.loss_agg == "seq-mean"  # a dump read back keeps what it says
+    # a setting given over the recipe is a departure from the paper, as the table's are
+    reduced = GrpoConfig(recipe="paper", tasks_per_step=2, gradient_checkpointing=False, steps=10)
+    assert reduced.departures() == {
+        "steps": (250, 10), "tasks_per_step": (16, 2), "gradient_checkpointing": (True, False),
+    }  # fmt: skip
+    assert GrpoConfig(recipe="paper").departures() == {}
+    assert GrpoConfig().departures()["reward"] == ("verl-agent", "ours")
 
 
 def test_grouped_share_on_a_real_alfworld_group(tmp_path, monkeypatch, capsys):
