@@ -36,7 +36,6 @@ GGUF_MARK = "evu_programs.gguf_export"
 _MARK_KEY = "general.generated_by"
 _ARCHS = ("LlamaForCausalLM",)
 _WEIGHTS = ("*.safetensors", "*.bin")
-_Q8_BLOCK = 32
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -149,9 +148,10 @@ def _target_type(array: Any, dtype: str) -> tuple[Any, Any]:
 
     if array.ndim < 2 or dtype == "f32":
         return array.astype(np.float32), None
-    if dtype.startswith("q") and array.shape[-1] % _Q8_BLOCK == 0:  # all three use 32-wide blocks
+    if dtype.startswith("q"):
         qtype = getattr(gguf.GGMLQuantizationType, dtype.upper())
-        return gguf.quants.quantize(array.astype(np.float32), qtype), qtype
+        if array.shape[-1] % gguf.GGML_QUANT_SIZES[qtype][0] == 0:  # whole blocks, as gguf sizes them
+            return gguf.quants.quantize(array.astype(np.float32), qtype), qtype
     return array.astype(np.float16), None
 
 
