@@ -63,19 +63,6 @@ class OutOfTime(Exception):
     """Raised from a step's callback when the next step would pass the invocation's budget."""
 
 
-def split_games(
-    data: Path, per_type: int, split: str, seed: int, types: list[str] | None, *, reuse: bool
-) -> int:
-    """The number of games of `split` in `data`. A folder named by `--data` that already holds
-    generated games of the split (e.g. the SFT comparison's) is used as it is, whatever
-    `--train-per-type` / `--eval-per-type` say: generating again would replace its games, and
-    the comparison's held-out games with them. Otherwise the games are generated (or reused)."""
-    made = sorted(data.glob(f".generated-{split}-*"))
-    if reuse and made:
-        return int(made[0].read_text())
-    return _games(data, per_type, split, seed=seed, types=types)
-
-
 def interval(point: Any) -> str:
     """`k/n = p% (lo-hi%)`: the held-out success of an evaluation with its Wilson 95% interval."""
     from evu_programs.results.metrics import proportion_text
@@ -214,8 +201,9 @@ def main() -> None:
     data = args.data or work / "alfworld-data"
     data.mkdir(parents=True, exist_ok=True)
     types = args.task_types.split(",") if args.task_types else None
-    n_train = split_games(data, args.train_per_type, "train", 1, types, reuse=args.data is not None)
-    n_eval = split_games(data, args.eval_per_type, "unseen", 2, types, reuse=args.data is not None)
+    keep = args.data is not None  # a folder given to reuse: its games are never replaced
+    n_train = _games(data, args.train_per_type, "train", seed=1, types=types, keep=keep)
+    n_eval = _games(data, args.eval_per_type, "unseen", seed=2, types=types, keep=keep)
     os.environ["ALFWORLD_DATA"] = str(data)
     say(
         f"work dir: {work}  data: {data} ({n_train} train, {n_eval} unseen games)  "

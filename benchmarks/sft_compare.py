@@ -37,7 +37,12 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def _games(data: Path, per_type: int, split: str, seed: int, types: list[str] | None = None) -> int:
+def _games(
+    data: Path, per_type: int, split: str, seed: int, types: list[str] | None = None, *, keep: bool = False
+) -> int:
+    """The number of games of `split` in `data`, generated unless this marker says they are there.
+    `keep`: games of the split generated with other settings are used as they are, not replaced
+    (a folder the caller did not make, e.g. the SFT comparison's given to grpo_alfworld.py)."""
     from evu_programs.envs.alfworld.generate import generate_games
     from evu_programs.envs.alfworld.layout import TASK_TYPES
 
@@ -46,6 +51,9 @@ def _games(data: Path, per_type: int, split: str, seed: int, types: list[str] | 
     marker = data / f".generated-{split}-{per_type}-{seed}-{'+'.join(kinds)}"
     if marker.exists():
         return int(marker.read_text())
+    made = sorted(data.glob(f".generated-{split}-*"))
+    if keep and made:
+        return int(made[0].read_text())
     for stale in data.glob(f".generated-{split}-*"):  # generating a split replaces its games
         stale.unlink()
     files = generate_games(data, per_type, seed, split, task_types=kinds)

@@ -34,11 +34,11 @@ def test_a_given_data_folder_keeps_its_games(tmp_path: Path) -> None:
 
     bench = _script()
     kinds = ["pick_and_place_simple"]
-    assert bench.split_games(tmp_path, 2, "unseen", 2, kinds, reuse=False) == 2  # a fresh folder: made
+    assert bench._games(tmp_path, 2, "unseen", 2, kinds) == 2  # a fresh folder: made
     games = sorted((tmp_path / JSON_DIR / "valid_unseen").rglob("game.tw-pddl"))
     before = {p: p.read_bytes() for p in games}
     assert len(before) == 2
-    assert bench.split_games(tmp_path, 1, "unseen", 2, kinds, reuse=True) == 2  # other counts: kept
+    assert bench._games(tmp_path, 1, "unseen", 2, kinds, keep=True) == 2  # other counts: kept
     assert {p: p.read_bytes() for p in games} == before
     assert sorted((tmp_path / JSON_DIR / "valid_unseen").rglob("game.tw-pddl")) == games
-    assert bench.split_games(tmp_path, 1, "unseen", 2, kinds, reuse=False) == 1  # its own folder: remade
+    assert bench._games(tmp_path, 1, "unseen", 2, kinds) == 1  # its own folder: remade
