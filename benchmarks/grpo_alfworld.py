@@ -17,8 +17,9 @@ checkpoint the SFT comparison trained (`benchmarks/sft_compare.py --work W` leav
    checkpointing off unless `--gradient-checkpointing`) are the reduction to this machine, and
    `summary.json` lists every departure from the paper. The
    held-out unseen games are played greedily before the first step and after the last;
-3. each run checkpoints after every step. An invocation stops a run once its next step would pass
-   `--budget-min` minutes (counted from the invocation's start) and goes on to nothing else; the
+3. each run checkpoints after its first held-out evaluation and after every step. An
+   invocation stops a run once its next step would pass `--budget-min` minutes (counted from
+   the invocation's start) and goes on to nothing else; the
    next invocation with the same `--work` resumes it from that checkpoint (the settings must be
    the same), then runs the estimators after it. A finished run is not played again.
 4. a checkpoint is played with the prompts it was trained on: `--adapter brief --history 2` for

@@ -363,19 +363,24 @@ def _train_step(t: _Trainer, step: int) -> GRPOPoint:
 def _loop(t: _Trainer, on_step: Callable[[GRPOPoint], None] | None,
           on_eval: Callable[[EvalPoint], None] | None, first: int = 1) -> None:  # fmt: skip
     """Every step from `first` on, with the held-out evaluations before (a fresh run), between
-    (`eval_every`) and after, and a checkpoint every `checkpoint_every` steps."""
+    (`eval_every`) and after, and a checkpoint every `checkpoint_every` steps. A checkpointed run
+    also saves step 0 after its first evaluation, so a run stopped before its first step's
+    checkpoint resumes without playing the held-out tasks again."""
     cfg = t.cfg
-    if first == 1:
+    fresh = first == 1 and not t.evaluations  # a run resumed from step 0 has its evaluation
+    if fresh:
         for name in ("grpo_log.jsonl", "rollouts.jsonl"):
             (t.out / name).write_text("")
 
     def evaluate(step: int) -> None:
         if t.held:
             point = _evaluate(t, step)
+            if step == 0 and cfg.checkpoint_every:
+                save_checkpoint(t, 0)
             if on_eval:
                 on_eval(point)
 
-    if first == 1:
+    if fresh:
         evaluate(0)
     for step in range(first, cfg.steps + 1):
         point = _train_step(t, step)

@@ -6,7 +6,9 @@ PPO (`critic/`), and `state.pt` with the step, the optimisers' states and torch'
 is written beside the last one and renamed into place, then the older one is removed, so a run
 killed at any moment leaves one whole checkpoint. The run has no learning-rate schedule, so
 there is no scheduler state to keep. Sampling needs no saved state either: every episode draws
-its seed from the run's seed, the step and its place in the step (`rollout.play_groups`).
+its seed from the run's seed, the step and its place in the step (`rollout.play_groups`). A run
+with held-out tasks also saves `step-0` right after its first evaluation, so one stopped during
+its first step resumes without playing them again.
 
 Resuming reads the latest checkpoint, cuts `grpo_log.jsonl`, `rollouts.jsonl` and `eval.jsonl`
 back to its step, and goes on from the next step; the run's config must be the one it started

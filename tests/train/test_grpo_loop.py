@@ -389,6 +389,43 @@ def test_a_stopped_run_resumes_with_the_losses_of_an_unbroken_one(light_tiny, tm
         evu.train_grpo(LIGHT_SPEC, VARIANT, out=tmp_path / "nothing", resume=True, **settings)
 
 
+def test_a_run_stopped_before_its_first_step_resumes_without_a_second_evaluation(light_tiny, tmp_path):
+    """A checkpointed run saves step 0 after its held-out evaluation: stopped there (the first
+    step not finished), it resumes without playing the held-out tasks again, and its steps have
+    the losses of a run that was never stopped."""
+    import evu_programs as evu
+    from evu_programs.testing.lightenv import LIGHT_SPEC
+
+    settings = dict(
+        split="seen", limit=2, base_model=light_tiny, steps=2, group=2, max_steps=2, max_response=12,
+        learning_rate=1e-3, keep_zero_advantage=True, checkpoint_every=2,
+        eval_tasks=LIGHT_SPEC.tasks("unseen")[:1],
+    )  # fmt: skip
+    whole = evu.train_grpo(LIGHT_SPEC, VARIANT, out=tmp_path / "whole", **settings)
+    assert sorted(p.name for p in (tmp_path / "whole" / "checkpoints").iterdir()) == ["step-2"]
+
+    def stop_at_the_first_evaluation(point):
+        raise _Stop
+
+    with pytest.raises(_Stop):
+        evu.train_grpo(LIGHT_SPEC, VARIANT, out=tmp_path / "broken", on_eval=stop_at_the_first_evaluation,
+                       **settings)  # fmt: skip
+    assert sorted(p.name for p in (tmp_path / "broken" / "checkpoints").iterdir()) == ["step-0"]
+    evaluated: list[int] = []
+    resumed = evu.train_grpo(LIGHT_SPEC, VARIANT, out=tmp_path / "broken", resume=True,
+                             on_eval=lambda point: evaluated.append(point.step), **settings)  # fmt: skip
+    assert evaluated == [2]  # the evaluation before the first step was not played again
+    assert [e.step for e in resumed.evaluations] == [0, 2]
+    assert resumed.evaluations[0] == whole.evaluations[0].model_copy(
+        update={"seconds": resumed.evaluations[0].seconds}
+    )
+    for a, b in zip(whole.points, resumed.points, strict=True):
+        assert (a.step, a.reward, a.samples) == (b.step, b.reward, b.samples)
+        assert a.loss == pytest.approx(b.loss, rel=1e-5, abs=1e-7)
+    logged = (tmp_path / "broken" / "eval.jsonl").read_text().splitlines()
+    assert [json.loads(line)["step"] for line in logged] == [0, 2]
+
+
 def test_lora_grpo_uses_the_base_as_reference_and_saves_merged(light_tiny, tmp_path):
     """With `lora_r`: one model in memory (the reference is the policy with its adapter off, so the
     KL at step 1 is exactly 0), gradient checkpointing on, and the checkpoint is the merged model
