@@ -301,11 +301,18 @@ def _record(t: _Trainer, spec: EnvSpec, base_path: Path, chosen: list[Task]) -> 
         "precision": t.choice.model_dump(),
         "settings": cfg.settings().model_dump(),
         "paper_departures": {k: list(v) for k, v in cfg.departures().items()},
-        "anchors": "envcache transition key" if anchored else "task+actions",
+        "anchors": _anchors(cfg.anchor, bool(anchored)),
         "loop": "evu_programs.train.grpo (TRL selective_log_softmax, pad; TRL grpo loss formula)",
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "versions": versions(),
     }
+
+
+def _anchors(anchor: str, transition_key: bool) -> str:
+    """What GiGPO's step groups are keyed by, in words, for `train_config.json`."""
+    if anchor == "observation":
+        return "observation text (verl-agent's build_step_group)"
+    return "envcache transition key" if transition_key else "task+actions"
 
 
 def _evaluate(t: _Trainer, step: int) -> EvalPoint:

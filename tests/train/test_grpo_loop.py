@@ -303,6 +303,7 @@ def test_the_paper_recipe_trains_end_to_end(light_tiny, tmp_path):
         "paper", "verl-agent", "steps", "observation",
     )  # fmt: skip
     assert config["loss_agg"] == "token-mean" and config["weight_decay"] == 0.01
+    assert result.config["anchors"].startswith("observation text")  # the record names the rule used
 
 
 def test_the_critic_learns_the_returns_and_clips_its_value_loss(light_tiny):
