@@ -151,7 +151,9 @@ def test_fingerprint_follows_the_weights(tiny_base, tmp_path):
 
 def test_gradient_accumulation_trains_as_the_batch_it_sums(gold_run, tiny_base, tmp_path):
     """Batch 1 with 2 accumulated micro-batches takes the optimiser steps of batch 2: the same
-    losses (the token mean over both samples) and the same weights after 2 steps."""
+    losses (the token mean over both samples) and the same weights after 2 steps. In fp32: on a
+    CPU with bf16 instructions `auto` trains in bf16 autocast, whose rounding (5e-5 relative on
+    the second loss, measured) is not what this test is about."""
     from transformers import AutoModelForCausalLM
 
     from evu_programs.train import train_sft
@@ -160,11 +162,13 @@ def test_gradient_accumulation_trains_as_the_batch_it_sums(gold_run, tiny_base, 
     runs = {}
     for name, batch, accum in (("whole", 2, 1), ("summed", 1, 2)):
         runs[name] = train_sft(data, out=tmp_path / name, base_model=tiny_base, steps=2, learning_rate=1e-2,
-                               batch_size=batch, grad_accum=accum, max_length=8192, device="cpu")  # fmt: skip
+                               batch_size=batch, grad_accum=accum, max_length=8192, device="cpu",
+                               precision="fp32")  # fmt: skip
     assert len(runs["summed"].losses) == 2 and runs["summed"].config.config["grad_accum"] == 2
     assert runs["summed"].losses == pytest.approx(runs["whole"].losses, rel=1e-5)
     runs["single"] = train_sft(data, out=tmp_path / "single", base_model=tiny_base, steps=2,
-                               learning_rate=1e-2, batch_size=1, max_length=8192, device="cpu")  # fmt: skip
+                               learning_rate=1e-2, batch_size=1, max_length=8192, device="cpu",
+                               precision="fp32")  # fmt: skip
     whole, summed, single = (AutoModelForCausalLM.from_pretrained(runs[n].out).state_dict()
                              for n in ("whole", "summed", "single"))  # fmt: skip
 
