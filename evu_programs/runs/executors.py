@@ -122,9 +122,24 @@ def thread_episodes(
             yield future.result()
 
 
+def _first_tasks(spec: EnvSpec, cfg: RunConfig) -> list[Task]:
+    """The run's tasks in play order as the runner will choose them (before a resume drops the
+    finished ones), so the early envs load their first tasks while DSPy imports; empty when they
+    cannot be read (the runner then refuses the input in one line)."""
+    from evu_programs.envs.registry import tasks
+    from evu_programs.runs.dispatch import dispatch_order
+
+    try:
+        chosen = tasks(spec, cfg.split, cfg.split_file, limit=cfg.limit)
+    except Exception:  # any bad split or file: the runner reads it again and says why in one line
+        return []
+    return dispatch_order(spec, chosen, cfg.workers)
+
+
 class ThreadExecutor:
     """Episodes in `workers` threads of this process; slow envs (JVMs) start before the LM is
-    ready and are handed to the program's env pool."""
+    ready, `evu run`'s from before DSPy imports, each loading the task it plays first, and are
+    handed to the program's env pool."""
 
     def check(self, cfg: RunConfig) -> None:
         return None  # nothing of its own to check
@@ -140,7 +155,11 @@ class ThreadExecutor:
             cfg.check_env(spec)  # a planner the env cannot take: no env is started for it
         except EvuError:
             return
-        self._start_envs(spec, cfg, min(cfg.workers, cfg.limit) if cfg.limit else cfg.workers, ())
+        todo = _first_tasks(spec, cfg)
+        n = min(cfg.workers, len(todo)) if todo else min(cfg.workers, cfg.limit or cfg.workers)
+        # each early env loads its first task; the later ones (and any spare env, a JVM start that
+        # would compete with the imports for the cores) wait for the runner's own start
+        self._start_envs(spec, cfg, n, todo[:n])
 
     def start(self, spec: EnvSpec, cfg: RunConfig, todo: Sequence[Task], phases: Phases) -> dict[str, Any]:
         if todo:  # slow env starts (JVMs) overlap the LM setup that follows

@@ -122,8 +122,8 @@ def start_lm(cfg: RunConfig, phases: Phases) -> Callable[[], dspy.BaseLM]:
 
 def start_envs_early(cfg: RunConfig) -> None:
     """Start the run's slow envs (ScienceWorld JVMs) now, while the runner's imports load: the
-    backend's own early start (`Executor.start_early`); `run()` then gives them their tasks. Input
-    the runner refuses is left to it, which says so in one line."""
+    backend's own early start (`Executor.start_early`; the threads backend's envs load their first
+    tasks as well). Input the runner refuses is left to it, which says so in one line."""
     from evu_programs.errors import EvuError
     from evu_programs.runs.executors import get_executor
 

@@ -4,6 +4,7 @@ start, then the backend's start, then the program), and the runner writes what i
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Iterator
@@ -11,10 +12,12 @@ from collections.abc import Iterator
 import pytest
 
 import evu_programs as evu
+from evu_programs.envs.registry import get_spec
 from evu_programs.errors import EvuError, UnknownNameError
 from evu_programs.lm import configure
 from evu_programs.records import EpisodeRecord
 from evu_programs.runs.config import RunConfig
+from evu_programs.runs.dispatch import dispatch_order
 from evu_programs.runs.executors import (
     Executor,
     Job,
@@ -134,7 +137,7 @@ def test_the_embedded_model_starts_after_the_tasks_and_overlaps_the_backend_star
     assert any("starting the embedded model local:gemma3-270m" in p for p in phases), phases
 
 
-def test_the_early_start_of_evu_run_is_the_backends_and_leaves_bad_input_to_the_runner(monkeypatch):
+def test_the_early_start_of_evu_run_is_the_backends_and_leaves_bad_input_to_the_runner(monkeypatch, tmp_path):
     from evu_programs.program import envpool
     from evu_programs.runs.phases import start_envs_early
 
@@ -144,8 +147,17 @@ def test_the_early_start_of_evu_run_is_the_backends_and_leaves_bad_input_to_the_
     )
     start_envs_early(RunConfig(backend="in-this-thread"))
     assert EVENTS == ["start_early"] and started == []
-    start_envs_early(RunConfig(env="scienceworld", workers=4, limit=2))
-    assert started == [("scienceworld", 2, ())]  # no more envs than episodes; their tasks come later
+    start_envs_early(RunConfig(env="scienceworld", workers=4, limit=3, split="unseen"))
+    # no more envs than episodes, each given the task it will play first (the runner's own order)
+    first = tuple(dispatch_order(get_spec("scienceworld"), evu.tasks("scienceworld", "unseen")[:3], 4))
+    assert started == [("scienceworld", 3, first)]
+    split_file = tmp_path / "split.json"
+    split_file.write_text(json.dumps([[t.name, t.variation] for t in (first[1], first[0])]))
+    start_envs_early(RunConfig(env="scienceworld", workers=1, split_file=str(split_file)))
+    assert started[-1] == ("scienceworld", 1, (first[1],))  # one worker: one env, the file's first task
+    started.clear()
+    start_envs_early(RunConfig(env="scienceworld", workers=2, split_file=str(tmp_path / "missing.json")))
+    assert started == [("scienceworld", 2, ())]  # a split file the runner will refuse: envs without tasks
     start_envs_early(RunConfig(env="virtualhome", workers=4, env_options={"no_such_option": "1"}))
     start_envs_early(
         RunConfig(env="scienceworld", workers=4, backend="ray")
