@@ -10,7 +10,8 @@ import subprocess
 import sys
 
 import pytest
-from conftest import write_sft
+
+from tests.train.sft_rows import write_sft
 
 pytestmark = pytest.mark.slow
 

@@ -4,7 +4,8 @@ gradient checkpointing that gives the losses of a plain run."""
 from __future__ import annotations
 
 import pytest
-from conftest import write_sft
+
+from tests.train.sft_rows import write_sft
 
 pytestmark = pytest.mark.slow
 

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import write_sft
 from test_train_cli import _one_line, evu
 
 from evu_programs.errors import EvuError
 from evu_programs.train.precision import native_bf16, resolve_precision
+from tests.train.sft_rows import write_sft
 
 _AVX2_ONLY = {"architecture": "x86_64", "avx": True, "avx2": True, "fma3": True, "avx512_f": False}
 

@@ -12,9 +12,9 @@ import sys
 import types
 
 import pytest
-from conftest import write_sft
 
 from tests.helpers import evu_in_process, one_error_line
+from tests.train.sft_rows import write_sft
 
 VARIANT = "nothinking+dbi"
 LIGHT = "evu_programs.testing.lightenv:LIGHT_SPEC"

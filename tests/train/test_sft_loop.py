@@ -11,7 +11,8 @@ import math
 import warnings
 
 import pytest
-from conftest import calls_of, write_sft
+
+from tests.train.sft_rows import calls_of, write_sft
 
 pytestmark = pytest.mark.slow
 

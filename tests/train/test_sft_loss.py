@@ -5,7 +5,8 @@ samples (a tiny random LM; the collator's labels, so the prompt mask is TRL's)."
 from __future__ import annotations
 
 import pytest
-from conftest import write_sft
+
+from tests.train.sft_rows import write_sft
 
 pytestmark = pytest.mark.slow
 
