@@ -130,6 +130,12 @@ class EnvSpec(ABC):
         env needs outside Python (a runtime, a data directory) is missing. Default: nothing."""
         return None
 
+    def known_tasks(self, split: str, split_file: Path | None = None) -> list[Task] | None:
+        """`tasks(split, split_file)` when they can be read now without starting anything slow
+        (a JVM, a scan of a data folder), else None: what an early start (`prestart` before the
+        run's own task load) may use. Default: None, as `prestart` does nothing by default."""
+        return None
+
     def prestart(self, n: int, tasks: Sequence[Task] = (), **options: Any) -> None:
         """Start up to `n` envs made with `options` in the background, ahead of `make_env`,
         the i-th one getting ready for `tasks[i]` where the env can (default: nothing; for

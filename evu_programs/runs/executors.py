@@ -124,16 +124,16 @@ def thread_episodes(
 
 def _first_tasks(spec: EnvSpec, cfg: RunConfig) -> list[Task]:
     """The run's tasks in play order as the runner will choose them (before a resume drops the
-    finished ones), so the early envs load their first tasks while DSPy imports; empty when they
-    cannot be read (the runner then refuses the input in one line)."""
-    from evu_programs.envs.registry import tasks
+    finished ones), so that the early envs load their first tasks while DSPy imports; empty when
+    the env cannot list them without a slow start of its own (`EnvSpec.known_tasks`)."""
+    from pathlib import Path
+
     from evu_programs.runs.dispatch import dispatch_order
 
-    try:
-        chosen = tasks(spec, cfg.split, cfg.split_file, limit=cfg.limit)
-    except Exception:  # any bad split or file: the runner reads it again and says why in one line
+    known = spec.known_tasks(cfg.split, Path(cfg.split_file) if cfg.split_file else None)
+    if not known:
         return []
-    return dispatch_order(spec, chosen, cfg.workers)
+    return dispatch_order(spec, known[: cfg.limit] if cfg.limit is not None else known, cfg.workers)
 
 
 class ThreadExecutor:

@@ -147,9 +147,9 @@ def test_the_early_start_of_evu_run_is_the_backends_and_leaves_bad_input_to_the_
     )
     start_envs_early(RunConfig(backend="in-this-thread"))
     assert EVENTS == ["start_early"] and started == []
+    first = tuple(dispatch_order(get_spec("scienceworld"), evu.tasks("scienceworld", "unseen")[:3], 4))
     start_envs_early(RunConfig(env="scienceworld", workers=4, limit=3, split="unseen"))
     # no more envs than episodes, each given the task it will play first (the runner's own order)
-    first = tuple(dispatch_order(get_spec("scienceworld"), evu.tasks("scienceworld", "unseen")[:3], 4))
     assert started == [("scienceworld", 3, first)]
     split_file = tmp_path / "split.json"
     split_file.write_text(json.dumps([[t.name, t.variation] for t in (first[1], first[0])]))
@@ -163,3 +163,22 @@ def test_the_early_start_of_evu_run_is_the_backends_and_leaves_bad_input_to_the_
         RunConfig(env="scienceworld", workers=4, backend="ray")
     )  # Ray's envs start in its actors
     assert started == [("scienceworld", 2, ())]
+
+
+def test_scienceworld_lists_tasks_early_only_when_no_jvm_is_needed(monkeypatch, tmp_path):
+    from evu_programs.envs.scienceworld import spec as sw
+
+    monkeypatch.setenv("EVU_CATALOGUE_DIR", str(tmp_path / "cold"))
+    cold = sw.ScienceWorldSpec()  # a catalogue of its own, empty in memory and on disk
+    monkeypatch.setattr(sw._Catalogue, "_get", lambda self: pytest.fail("a JVM was started to list tasks"))
+    assert cold.known_tasks("unseen") is None  # the run's own load lists them, with its phase line
+    assert cold.known_tasks("no-such-split") is None
+    assert cold.known_tasks("unseen", tmp_path / "missing.json") is None
+    split_file = tmp_path / "split.json"
+    split_file.write_text(json.dumps([[sw.KEPT_SUBTASKS[0], 3]]))
+    assert [(t.name, t.variation) for t in cold.known_tasks("unseen", split_file) or []] == [
+        (sw.KEPT_SUBTASKS[0], 3)
+    ]
+    monkeypatch.undo()
+    warm = get_spec("scienceworld")
+    assert warm.known_tasks("unseen") == evu.tasks("scienceworld", "unseen")  # a warm catalogue: as listed

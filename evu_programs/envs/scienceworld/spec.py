@@ -125,6 +125,12 @@ class _Catalogue:
             atexit.register(self.close)
         return self._engine
 
+    def holds(self, task: str, split: str) -> bool:
+        """Whether `variations(task, split)` answers from memory or disk, with no JVM start."""
+        with self._lock:
+            self._read_disk()
+            return (task, split) in self._variations
+
     def variations(self, task: str, split: str) -> list[int]:
         with self._lock:
             self._read_disk()
@@ -160,6 +166,12 @@ class _Catalogue:
             self._engine = None
 
 
+#: The engine's split and the variations kept per subtask (None: all) of each named split.
+_SPLIT_RULE: dict[str, tuple[str, int | None]] = {
+    "unseen": ("test", UNSEEN_PER_SUBTASK),
+    "seen": ("dev", SEEN_PER_SUBTASK),
+    "train": ("train", None),
+}
 #: Tasks per worker from which a run starts a spare engine (see `ScienceWorldSpec.prestart`).
 SPARE_AFTER = 4
 #: The options `make_env` passes on to `ScienceWorldTextEnv` (`--env-option KEY=VALUE`).
@@ -255,17 +267,25 @@ class ScienceWorldSpec(EnvSpec):
         if split == "paper-seen":  # the paper's 151 dev pairs, shipped as data (see data/SOURCE.md)
             with resources.as_file(paper_list("dev_indices_filtered.json")) as path:
                 return self._from_file(path, split)
-        rule = {
-            "unseen": ("test", UNSEEN_PER_SUBTASK),
-            "seen": ("dev", SEEN_PER_SUBTASK),
-            "train": ("train", None),
-        }
-        engine_split, per_task = rule[split]
+        engine_split, per_task = _SPLIT_RULE[split]
         found = []
         for name in KEPT_SUBTASKS:
             chosen = self.catalogue.variations(name, engine_split)[:per_task]
             found += [self.task(name, v, split) for v in chosen]
         return found
+
+    def known_tasks(self, split: str, split_file: Path | None = None) -> list[Task] | None:
+        """The tasks when a split file or the catalogue on disk gives them; None when listing
+        them would start the catalogue's JVM (a cold catalogue: the run's own task load does that,
+        with its phase line)."""
+        if split_file is None and split in _SPLIT_RULE:
+            engine_split = _SPLIT_RULE[split][0]
+            if not all(self.catalogue.holds(name, engine_split) for name in KEPT_SUBTASKS):
+                return None
+        try:
+            return self.tasks(split, split_file)
+        except (EvuError, OSError, KeyError):
+            return None  # the run's own task load refuses the input in one line
 
     def _from_file(self, path: Path, split: str) -> list[Task]:
         if not path.is_file():
