@@ -35,6 +35,11 @@ class EvalRow(BaseModel):
     successes: int = 0
     success_rate: float | None = None
     success_ci: tuple[float, float] | None = None
+    outcomes: dict[str, bool] = Field(
+        default_factory=dict,
+        description="each finished episode's success, by episode id (the task it played), for the "
+        "paired test between arms played on the same tasks",
+    )
     mean_score: float | None = None
     steps: int = 0
     parse_rate: float | None = Field(default=None, description="steps whose reply parsed / steps")
@@ -102,6 +107,7 @@ def eval_row(
         successes=successes,
         success_rate=_share(successes, len(done)),
         success_ci=wilson_interval(successes, len(done)) if done else None,
+        outcomes={r.episode_id: r.success for r in done},
         mean_score=_share(sum(r.score for r in done), len(done)),
         steps=len(steps),
         parse_rate=_share(sum(s.parse_error is None for s in steps), len(steps)),

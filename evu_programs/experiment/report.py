@@ -17,13 +17,14 @@ from evu_programs.experiment.config import SftCompareConfig
 from evu_programs.experiment.metrics import EvalRow
 from evu_programs.fileio import write_atomic
 from evu_programs.lm.ref import ModelRef
-from evu_programs.results.metrics import fisher_exact
+from evu_programs.results.metrics import fisher_exact, mcnemar_exact
 
 __all__ = [
     "write_report",
     "markdown_table",
     "belief_table",
     "success_tests",
+    "paired",
     "seed_summary",
     "COLUMNS",
     "BELIEF_COLUMNS",
@@ -153,9 +154,30 @@ def belief_table(rows: Sequence[EvalRow]) -> str:
     return "\n".join(lines)
 
 
+def paired(a: EvalRow, b: EvalRow) -> dict[str, Any] | None:
+    """The two rows' outcomes on the tasks both finished: how many both solved, `a` alone, `b`
+    alone and neither, with McNemar's exact p over the tasks one arm alone solved; None when they
+    share no finished task (or a row predates per-task outcomes)."""
+    shared = a.outcomes.keys() & b.outcomes.keys()
+    if not shared:
+        return None
+    pairs = [(a.outcomes[t], b.outcomes[t]) for t in shared]
+    a_only, b_only = pairs.count((True, False)), pairs.count((False, True))
+    return {
+        "tasks": len(shared),
+        "both": pairs.count((True, True)),
+        "a_only": a_only,
+        "b_only": b_only,
+        "neither": pairs.count((False, False)),
+        "mcnemar_p": mcnemar_exact(a_only, b_only),
+    }
+
+
 def success_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
-    """For each decoding, a two-sided Fisher exact test of success between every two trained
-    arms (the `sft` rows), over their finished episodes."""
+    """For each decoding and seed, between every two trained arms (the `sft` rows): a two-sided
+    Fisher exact test of success over their finished episodes, and the paired comparison over
+    the tasks both played (`paired`; the arms play the same held-out tasks, so McNemar's exact
+    test, which reads only the tasks that split them, is the sharper of the two)."""
     out = []
     sft = [r for r in rows if r.model == "sft"]
     for decoding, seed in dict.fromkeys((r.decoding, r.seed) for r in sft):
@@ -178,9 +200,20 @@ def success_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
                     "b_successes": b.successes,
                     "b_finished": nb,
                     "fisher_p": p,
+                    "paired": paired(a, b),
                 }
             )
     return out
+
+
+def _paired_text(pair: dict[str, Any] | None) -> str:
+    if pair is None:
+        return ""
+    return (
+        f"; paired over {pair['tasks']} tasks: both solved {pair['both']}, the first alone "
+        f"{pair['a_only']}, the second alone {pair['b_only']}, neither {pair['neither']} "
+        f"(McNemar exact p = {pair['mcnemar_p']:.3g})"
+    )
 
 
 def _test_lines(tests: Sequence[dict[str, Any]]) -> list[str]:
@@ -191,7 +224,7 @@ def _test_lines(tests: Sequence[dict[str, Any]]) -> list[str]:
         p = "n/a (an arm has no finished episode)" if t["fisher_p"] is None else f"p = {t['fisher_p']:.3g}"
         lines.append(
             f"- {t['a']} {t['a_successes']}/{t['a_finished']} against {t['b']} "
-            f"{t['b_successes']}/{t['b_finished']}: {p}"
+            f"{t['b_successes']}/{t['b_finished']}: Fisher {p}{_paired_text(t.get('paired'))}"
         )
     return lines
 
@@ -487,7 +520,9 @@ def write_report(
         "",
         "## Success between the trained arms",
         "",
-        "Two-sided Fisher exact test over the finished episodes (arms of the same seed):",
+        "Arms of the same seed, two-sided: Fisher's exact test over the finished episodes, and, "
+        "since the arms play the same tasks, McNemar's exact test over the tasks that one arm "
+        "alone solved:",
         "",
         *_test_lines(tests),
         "",

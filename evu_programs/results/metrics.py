@@ -21,6 +21,7 @@ __all__ = [
     "wilson_interval",
     "proportion_text",
     "fisher_exact",
+    "mcnemar_exact",
     "SplitSummary",
     "summarize",
     "format_summary",
@@ -82,6 +83,20 @@ def fisher_exact(a: int, b: int, c: int, d: int) -> float:
     # Integer weights: ties with the observed table compare exactly (no float tolerance needed).
     tail = sum(w for w in map(weight, range(lo, hi + 1)) if w <= observed)
     return min(1.0, tail / math.comb(n, col1))
+
+
+def mcnemar_exact(a_only: int, b_only: int) -> float:
+    """Two-sided p-value of McNemar's exact test for two arms played on the same tasks: of the
+    tasks one arm solved and the other did not (`a_only` and `b_only`), the binomial probability
+    under a fair coin of a split at least as uneven as this one. Tasks both arms solved, or
+    neither did, say nothing about which is better and do not enter."""
+    if min(a_only, b_only) < 0:
+        raise ValueError(f"discordant counts cannot be negative: {a_only}, {b_only}")
+    n, low = a_only + b_only, min(a_only, b_only)
+    if n == 0:
+        return 1.0
+    # Integer sums, then one division: exact for any n the report meets.
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(low + 1)) / 2**n)
 
 
 class SplitSummary(BaseModel):

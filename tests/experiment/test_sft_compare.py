@@ -165,7 +165,14 @@ def test_two_tasks_two_steps(games, tiny_alfworld_base, tmp_path, monkeypatch):
     tests = json.loads((out / "results.json").read_text())["success_tests"]
     assert [t["decoding"] for t in tests] == [d for d in DECODINGS for _ in range(3)]
     assert all(0 < t["fisher_p"] <= 1 and t["a_finished"] == t["b_finished"] == 2 for t in tests)
-    assert success.startswith("Success between the trained arms") and success.count("p = ") == len(tests)
+    assert success.startswith("Success between the trained arms")
+    assert success.count("Fisher p = ") == len(tests)
+    # paired by task: the arms play the same held-out tasks, so every pair shares all of them
+    for t in tests:
+        pair = t["paired"]
+        assert pair["tasks"] == 2 and pair["both"] + pair["a_only"] + pair["b_only"] + pair["neither"] == 2
+        assert pair["both"] + pair["a_only"] == t["a_successes"] and 0 < pair["mcnemar_p"] <= 1
+    assert success.count("McNemar exact p = ") == len(tests)
     if importlib.util.find_spec("matplotlib") is not None:
         assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
 

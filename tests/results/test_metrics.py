@@ -11,6 +11,7 @@ from evu_programs.results.metrics import (
     error_headline,
     fisher_exact,
     format_summary,
+    mcnemar_exact,
     show,
     summarize,
     wilson_interval,
@@ -88,6 +89,34 @@ def test_fisher_exact_agrees_with_an_independent_implementation() -> None:
 def test_fisher_exact_refuses_a_negative_count() -> None:
     with pytest.raises(ValueError, match="negative"):
         fisher_exact(1, -1, 2, 3)
+
+
+@pytest.mark.parametrize(
+    ("a_only", "b_only", "p"),
+    [
+        (3, 6, 2 * (1 + 9 + 36 + 84) / 512),  # 9 split tasks: 0..3 of them weigh C(9, i) of 2^9
+        (0, 5, 2 / 32),  # the most uneven split of 5: 1 of 32 either way
+        (10, 1, 2 * (1 + 11) / 2048),
+        (2, 3, 1.0),  # the two tails of 5 cover every split: capped at 1
+        (4, 4, 1.0),
+        (0, 0, 1.0),  # no task splits the arms: no evidence either way
+    ],
+)
+def test_mcnemar_exact_known_values(a_only: int, b_only: int, p: float) -> None:
+    assert mcnemar_exact(a_only, b_only) == pytest.approx(p, rel=1e-12)
+    assert mcnemar_exact(b_only, a_only) == pytest.approx(p, rel=1e-12)  # two-sided: the arms swap
+
+
+def test_mcnemar_exact_is_sharper_than_fisher_on_paired_tasks() -> None:
+    # 20 tasks: both arms solve 8, the first alone 7, neither 5. Unpaired, 15/20 against 8/20
+    # is borderline; paired, 7 to 0 of the tasks that split them is not.
+    assert fisher_exact(15, 5, 8, 12) > 0.05
+    assert mcnemar_exact(7, 0) == pytest.approx(2 / 128) and mcnemar_exact(7, 0) < 0.05
+
+
+def test_mcnemar_exact_refuses_a_negative_count() -> None:
+    with pytest.raises(ValueError, match="negative"):
+        mcnemar_exact(-1, 2)
 
 
 def test_grounding_rate_is_pooled_over_actions_not_averaged_over_episodes() -> None:

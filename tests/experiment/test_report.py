@@ -1,0 +1,70 @@
+"""The comparison report's success tests, on rows built by hand: Fisher's test over the counts,
+McNemar's over the tasks both arms played, and the spread across seeds."""
+
+from __future__ import annotations
+
+import pytest
+
+from evu_programs.experiment.metrics import EvalRow
+from evu_programs.experiment.report import _test_lines, paired, seed_summary, success_tests
+
+
+def row(variant: str, solved: str, seed: int | None = None, model: str = "sft") -> EvalRow:
+    """A row over tasks t0, t1, ...: `solved` reads '1' for a success, '0' for a failure, '-' for a
+    task the row did not finish."""
+    outcomes = {f"t{i}": c == "1" for i, c in enumerate(solved) if c != "-"}
+    return EvalRow(
+        model=model,
+        variant=variant,
+        decoding="actions",
+        seed=seed,
+        episodes=len(solved),
+        errors=solved.count("-"),
+        successes=sum(outcomes.values()),
+        success_rate=sum(outcomes.values()) / len(outcomes) if outcomes else None,
+        outcomes=outcomes,
+    )
+
+
+def test_paired_counts_only_the_tasks_both_finished() -> None:
+    a, b = row("react", "1100110-"), row("react+evu", "1010-011")
+    pair = paired(a, b)
+    assert pair is not None
+    # shared finished tasks t0-t3, t5, t6: (1,1) (1,0) (0,1) (0,0) (1,0) (0,1)
+    assert (pair["tasks"], pair["both"], pair["a_only"], pair["b_only"], pair["neither"]) == (6, 1, 2, 2, 1)
+    assert pair["mcnemar_p"] == 1.0
+    lopsided = paired(a, row("react+dbi", "0000000-"))  # t0, t1, t4, t5: the first alone
+    assert lopsided is not None and (lopsided["a_only"], lopsided["b_only"]) == (4, 0)
+    assert lopsided["mcnemar_p"] == pytest.approx(2 / 16)
+    assert paired(a, row("react+dbi", "")) is None  # nothing shared (e.g. a row saved before outcomes)
+
+
+def test_success_tests_pair_the_arms_of_one_seed() -> None:
+    rows = [
+        row("react", "1111111000", seed=0),
+        row("react+evu", "0000000000", seed=0),
+        row("react", "1010101010", seed=1),
+        row("react+evu", "1010101010", seed=1),
+        row("react+evu", "1111111111", model="base"),  # an untrained row is not tested
+    ]
+    tests = success_tests(rows)
+    assert [(t["seed"], t["a"], t["b"]) for t in tests] == [
+        (0, "sft react seed 0 (actions)", "sft react+evu seed 0 (actions)"),
+        (1, "sft react seed 1 (actions)", "sft react+evu seed 1 (actions)"),
+    ]
+    first, second = tests
+    # 7/10 against 0/10: Fisher sees the counts, McNemar the 7 tasks that the first arm alone solved
+    assert first["fisher_p"] == pytest.approx(0.00309597523, rel=1e-6)
+    assert first["paired"]["a_only"] == 7 and first["paired"]["mcnemar_p"] == pytest.approx(2 / 128)
+    assert second["fisher_p"] == 1.0
+    assert second["paired"]["both"] == 5 and second["paired"]["mcnemar_p"] == 1.0
+    line = _test_lines(tests)[0]
+    assert "7/10 against" in line and "Fisher p = 0.0031" in line and "McNemar exact p = 0.0156" in line
+
+
+def test_seed_summary_spreads_each_arm_over_its_seeds() -> None:
+    rows = [row("react", "1100", seed=0), row("react", "1110", seed=1), row("react", "11-1", seed=2)]
+    (summary,) = seed_summary(rows)
+    assert summary["seeds"] == [0, 1, 2] and summary["rates"] == [0.5, 0.75, 1.0]
+    assert summary["mean"] == pytest.approx(0.75) and summary["sd"] == pytest.approx(0.25)
+    assert summary["pooled"] == [8, 11]  # the unfinished task is in no count
