@@ -65,6 +65,12 @@ class SharedProbeSettings(BaseModel):
 
     cases: Literal["shared"] = "shared"
     max_cases: int | None = None
+    weights: Literal["checkpoint"] = Field(
+        default="checkpoint",
+        description="what is probed: the trained checkpoint itself, in transformers at fp32, whatever "
+        "engine plays the evaluation (a GGUF on llama.cpp reads other log-probabilities: its "
+        "quantized weights, and sums that depend on what the server's prompt cache held before)",
+    )
 
 
 class SftCompareConfig(BaseModel):

@@ -99,6 +99,16 @@ def _empty(folder: Path) -> None:
 
 
 @dataclass(frozen=True)
+class _Model:
+    """A model to evaluate: the string that plays it, the identity it is known by, and the
+    checkpoint the probe reads (`hf:DIR`)."""
+
+    plays: str
+    identity: str
+    weights: str
+
+
+@dataclass(frozen=True)
 class _Done:
     """A stage's summary and its identity (what later stages that read it are identified by)."""
 
@@ -212,16 +222,15 @@ class _Experiment:
         self.say(f"  {model}: served by llama.cpp from its {self.config.gguf_dtype} GGUF")
         return str(ModelRef.gguf(gguf_of(ref.path or Path(model), dtype=self.config.gguf_dtype)))
 
-    def evaluate(self, name: str, seed: int | None, model: str, model_identity: str, arm: str,
-                 decoding: str) -> EvalRow:  # fmt: skip
+    def evaluate(self, name: str, seed: int | None, model: _Model, arm: str, decoding: str) -> EvalRow:
         c = self.config
-        cfg = c.eval_config(arm, decoding, model).model_copy(
+        cfg = c.eval_config(arm, decoding, model.plays).model_copy(
             update={"cache_dir": str(self.out / "cache" / "eval")}
         )
         # the model by its training stage's identity (its folder may move), and the engine that
         # plays it; workers and backend change how fast, not what
         engine = c.eval_engine if c.eval_engine == "hf" else f"{c.eval_engine}/{c.gguf_dtype}"
-        settings = stage_identity(cfg, model=model_identity, eval_engine=engine)
+        settings = stage_identity(cfg, model=model.identity, eval_engine=engine)
         label = self.label(name, arm, decoding, seed)
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
@@ -242,7 +251,7 @@ class _Experiment:
         self.stages[f"eval/{label}"].update(row.model_dump(mode="json"))
         if c.probe:
             # validated, so a reused stage's JSON lists read as the same tuples as a fresh one's
-            probed = self.probe(label, model, arm, settings)
+            probed = self.probe(label, model.weights, arm, settings)
             row = EvalRow.model_validate(row.model_dump() | probed)
         return row
 
@@ -273,20 +282,25 @@ class _Experiment:
                 found["note"] = done.summary.get("note")
         return found
 
-    def probe(self, label: str, model: str, arm: str, settings: dict[str, Any]) -> dict[str, Any]:
-        """The shared probe of one row (`probing.shared`): `model` under the row's variant on the
-        shared cases, at the matched stage and at `updated`, counted in cases."""
+    def probe(self, label: str, weights: str, arm: str, settings: dict[str, Any]) -> dict[str, Any]:
+        """The shared probe of one row (`probing.shared`): the checkpoint `weights` (`hf:DIR`)
+        under the row's variant on the shared cases, at the matched stage and at `updated`,
+        counted in cases. Its calls are cached in `cache/probe`, whatever ran before it."""
         shared, how = self.probe_set, SharedProbeSettings(max_cases=self.config.max_cases)
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
+            from evu_programs.lm.configure import configure_cache
             from evu_programs.probing.shared import shared_probe_value
 
             _empty(folder)
+            configure_cache(self.out / "cache" / "probe")
             if shared["note"]:
                 return {"probe_A": None, "probe_n": 0, "note": shared["note"]}
-            return shared_probe_value(shared["runs"], arm, model, folder, how.max_cases)
+            return shared_probe_value(shared["runs"], arm, weights, folder, how.max_cases)
 
-        identity = {**settings, **how.model_dump(mode="json"), "probe_set": shared["identities"]}
+        # the checkpoint is probed whatever engine plays the evaluation, so the engine is left out
+        played = {k: v for k, v in settings.items() if k != "eval_engine"}
+        identity = {**played, **how.model_dump(mode="json"), "probe_set": shared["identities"]}
         found = self._stage(f"probe/{label}", identity, work).summary
         keys = ("probe_A", "probe_ci", "probe_stage", "probe_updated_A", "probe_updated_ci")
         return {
@@ -304,9 +318,9 @@ class _Experiment:
         return _Done(summary, stage.identity)
 
     # -- the whole experiment ------------------------------------------------------------------
-    def models(self) -> dict[tuple[str, str, int | None], tuple[str, str]]:
+    def models(self) -> dict[tuple[str, str, int | None], _Model]:
         """Annotate, export and train every arm (stages 1-3): each model to evaluate, by (base or
-        sft, arm, seed), as (the string that plays it, the identity it is known by)."""
+        sft, arm, seed)."""
         from evu_programs.train.base import prepare_base_model
 
         c = self.config
@@ -315,12 +329,14 @@ class _Experiment:
             data = self.export(arm, self.annotate(arm))
             for each in c.seeds:
                 trained[(arm, each)] = self.train(arm, each, data)
-        models: dict[tuple[str, str, int | None], tuple[str, str]] = {
-            ("sft", a, s): (self.served(t.summary["model"]), t.identity) for (a, s), t in trained.items()
+        models: dict[tuple[str, str, int | None], _Model] = {
+            ("sft", a, s): _Model(self.served(t.summary["model"]), t.identity, t.summary["model"])
+            for (a, s), t in trained.items()
         }
         if c.eval_base:
-            base = self.served(str(ModelRef.hf(prepare_base_model(c.base_model))))
-            models |= {("base", a, None): (base, c.base_model) for a in c.arms}
+            weights = str(ModelRef.hf(prepare_base_model(c.base_model)))
+            base = _Model(self.served(weights), c.base_model, weights)
+            models |= {("base", a, None): base for a in c.arms}
         return models
 
     def __call__(self) -> list[EvalRow]:
@@ -332,8 +348,7 @@ class _Experiment:
         shown = list(itertools.product(c.arms, ("base", "sft"), [None, *c.seeds], c.decodings))
         rows: list[EvalRow] = []
         for name, arm, seed, decoding in plan:
-            model, identity = models[(name, arm, seed)]
-            rows.append(self.evaluate(name, seed, model, identity, arm, decoding))
+            rows.append(self.evaluate(name, seed, models[(name, arm, seed)], arm, decoding))
             rows.sort(key=lambda r: shown.index((r.variant, r.model, r.seed, r.decoding)))
             # the report grows with each evaluation, so a long experiment can be read as it goes
             write_report(self.out, c, rows, self.stages, pending=len(plan) - len(rows))

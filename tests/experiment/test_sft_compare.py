@@ -203,6 +203,16 @@ def test_two_tasks_two_steps(games, tiny_alfworld_base, tmp_path, monkeypatch):
         models = {call.model for r in records for step in r.trajectory for call in step.calls}
         assert models and all(m.startswith("openai/gguf-model-q8_0-") for m in models), models
     assert "llama.cpp (each checkpoint as a q8_0 GGUF)" in (out / "report.md").read_text()
+    # the probe reads each checkpoint itself in transformers, whatever engine played: the rows'
+    # probe stages are reused from the transformers run, with the same figures
+    first = {(r.variant, r.decoding): r for r in result.rows if r.model == "sft"}
+    for variant, row in zip(VARIANTS, served.rows, strict=True):
+        label = f"sft-{variant.replace('+', '_')}-actions-seed-0"
+        assert any(e.startswith(f"probe/{label}: reused") for e in served_events), served_events
+        before = first[(variant, "actions")]
+        assert (row.probe_A, row.probe_n) == (before.probe_A, before.probe_n)
+        probed = json.loads((out / "probe" / label / "shared.json").read_text())["rows"][0]["model"]
+        assert probed.startswith("hf/model@"), probed
 
 
 def test_a_stage_resumes_and_reruns_on_other_settings(tmp_path):
