@@ -117,7 +117,7 @@ def _identity(folder: Path) -> dict:
 def _stages(monkeypatch, config, root) -> list[tuple[object, dict]]:
     """(the config each stage's callee received, the settings its stage.json identifies it by)
     for the annotate, train and evaluate stages of one arm and seed."""
-    from evu_programs.experiment.sft_compare import _Done, _Experiment
+    from evu_programs.experiment.sft_compare import _Done, _Experiment, _Model
 
     run = _Experiment(config, root, lambda _: None)
     data = _Done({"data": "sft.jsonl"}, "data-id")
@@ -125,7 +125,7 @@ def _stages(monkeypatch, config, root) -> list[tuple[object, dict]]:
         ("evu_programs.export.annotate", "annotate", lambda: run.annotate("react+evu")),
         ("evu_programs.train.sft", "train_sft", lambda: run.train("react+evu", 3, data)),
         ("evu_programs.runs.runner", "run",
-         lambda: run.evaluate("sft", 3, "hf:M", "model-id", "react+evu", "actions")),
+         lambda: run.evaluate("sft", 3, _Model("hf:M", "model-id", "hf:M"), "react+evu", "actions")),
     ]  # fmt: skip
     folders = [root / "annotate" / "react+evu", root / "train" / "react+evu" / "seed-3",
                root / "eval" / "sft-react_evu-actions-seed-3"]  # fmt: skip
