@@ -224,7 +224,7 @@ def _test_lines(tests: Sequence[dict[str, Any]]) -> list[str]:
         p = "n/a (an arm has no finished episode)" if t["fisher_p"] is None else f"p = {t['fisher_p']:.3g}"
         lines.append(
             f"- {t['a']} {t['a_successes']}/{t['a_finished']} against {t['b']} "
-            f"{t['b_successes']}/{t['b_finished']}: Fisher {p}{_paired_text(t.get('paired'))}"
+            f"{t['b_successes']}/{t['b_finished']}: Fisher {p}{_paired_text(t['paired'])}"
         )
     return lines
 

@@ -228,9 +228,11 @@ class _Experiment:
             update={"cache_dir": str(self.out / "cache" / "eval")}
         )
         # the model by its training stage's identity (its folder may move), and the engine that
-        # plays it; workers and backend change how fast, not what
+        # plays it; workers and backend change how fast, not what. The probe reads the checkpoint
+        # whatever engine plays, so its identity is the row's without the engine.
         engine = c.eval_engine if c.eval_engine == "hf" else f"{c.eval_engine}/{c.gguf_dtype}"
-        settings = stage_identity(cfg, model=model.identity, eval_engine=engine)
+        row_settings = stage_identity(cfg, model=model.identity)
+        settings = {**row_settings, "eval_engine": engine}
         label = self.label(name, arm, decoding, seed)
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
@@ -251,7 +253,7 @@ class _Experiment:
         self.stages[f"eval/{label}"].update(row.model_dump(mode="json"))
         if c.probe:
             # validated, so a reused stage's JSON lists read as the same tuples as a fresh one's
-            probed = self.probe(label, model.weights, arm, settings)
+            probed = self.probe(label, model.weights, arm, row_settings)
             row = EvalRow.model_validate(row.model_dump() | probed)
         return row
 
@@ -298,9 +300,7 @@ class _Experiment:
                 return {"probe_A": None, "probe_n": 0, "note": shared["note"]}
             return shared_probe_value(shared["runs"], arm, weights, folder, how.max_cases)
 
-        # the checkpoint is probed whatever engine plays the evaluation, so the engine is left out
-        played = {k: v for k, v in settings.items() if k != "eval_engine"}
-        identity = {**played, **how.model_dump(mode="json"), "probe_set": shared["identities"]}
+        identity = {**settings, **how.model_dump(mode="json"), "probe_set": shared["identities"]}
         found = self._stage(f"probe/{label}", identity, work).summary
         keys = ("probe_A", "probe_ci", "probe_stage", "probe_updated_A", "probe_updated_ci")
         return {
