@@ -29,6 +29,7 @@ __all__ = [
     "LOCAL_MODEL",
     "LOCAL_THREADS",
     "LOCAL_VERBOSITY",
+    "HF_DEVICE",
     "KEEP_ENVS",
     "RAY_ACTORS",
     "ROLLOUT_API_KEY",
@@ -118,6 +119,10 @@ LOCAL_THREADS = Setting(
     "llama.cpp's threads for the embedded model",
 )  # fmt: skip
 LOCAL_VERBOSITY = Setting("EVU_LOCAL_VERBOSITY", int, 0, "0", "llama.cpp's log level")
+HF_DEVICE = Setting(
+    "EVU_HF_DEVICE", str, "auto", "`auto`",
+    "where `--model hf:DIR` generates: `auto` (CUDA when a GPU is visible, else the CPU), `cpu` or `cuda`",
+)  # fmt: skip
 KEEP_ENVS = Setting(
     "EVU_KEEP_ENVS", int, 4, "4",
     "most idle envs the process-wide keeper holds, over all envs (least recently used closed first)",
@@ -162,7 +167,7 @@ SW_SPARE_ENGINES = Setting(
 
 #: Every setting, in the docs table's order.
 SETTINGS: tuple[Setting[Any, Any], ...] = (
-    CACHE_DIR, MODELS_DIR, LOCAL_MODEL, LOCAL_THREADS, LOCAL_VERBOSITY, KEEP_ENVS, RAY_ACTORS,
+    CACHE_DIR, MODELS_DIR, LOCAL_MODEL, LOCAL_THREADS, LOCAL_VERBOSITY, HF_DEVICE, KEEP_ENVS, RAY_ACTORS,
     ROLLOUT_API_KEY, JAVA, CATALOGUE_DIR, SW_CDS, SW_ENGINES_PER_JVM, SW_MAX_ENGINES, SW_START_CONCURRENCY,
     SW_SPARE_ENGINES,
 )  # fmt: skip

@@ -65,11 +65,13 @@ class SharedProbeSettings(BaseModel):
 
     cases: Literal["shared"] = "shared"
     max_cases: int | None = None
-    weights: Literal["checkpoint"] = Field(
+    weights: str = Field(
         default="checkpoint",
-        description="what is probed: the trained checkpoint itself, in transformers at fp32, whatever "
-        "engine plays the evaluation (a GGUF on llama.cpp reads other log-probabilities: its "
-        "quantized weights, and sums that depend on what the server's prompt cache held before)",
+        pattern=r"^checkpoint(~cuda-(bf16|fp16))?$",
+        description="what is probed: the trained checkpoint itself, in transformers, whatever engine "
+        "plays the evaluation (a GGUF on llama.cpp reads other log-probabilities: its quantized "
+        "weights, and sums that depend on what the server's prompt cache held before); fp32 on the "
+        "CPU, and `checkpoint~cuda-bf16` (or fp16) where it is read on a GPU (`EVU_HF_DEVICE`)",
     )
 
 

@@ -230,7 +230,7 @@ class _Experiment:
         # the model by its training stage's identity (its folder may move), and the engine that
         # plays it; workers and backend change how fast, not what. The probe reads the checkpoint
         # whatever engine plays, so its identity is the row's without the engine.
-        engine = c.eval_engine if c.eval_engine == "hf" else f"{c.eval_engine}/{c.gguf_dtype}"
+        engine = _hf_engine() if c.eval_engine == "hf" else f"{c.eval_engine}/{c.gguf_dtype}"
         row_settings = stage_identity(cfg, model=model.identity)
         settings = {**row_settings, "eval_engine": engine}
         label = self.label(name, arm, decoding, seed)
@@ -288,7 +288,8 @@ class _Experiment:
         """The shared probe of one row (`probing.shared`): the checkpoint `weights` (`hf:DIR`)
         under the row's variant on the shared cases, at the matched stage and at `updated`,
         counted in cases. Its calls are cached in `cache/probe`, whatever ran before it."""
-        shared, how = self.probe_set, SharedProbeSettings(max_cases=self.config.max_cases)
+        shared = self.probe_set
+        how = SharedProbeSettings(max_cases=self.config.max_cases, weights=f"checkpoint{_hf_suffix()}")
 
         def work(folder: Path, resume: bool) -> dict[str, Any]:
             from evu_programs.lm.configure import configure_cache
@@ -353,6 +354,18 @@ class _Experiment:
             # the report grows with each evaluation, so a long experiment can be read as it goes
             write_report(self.out, c, rows, self.stages, pending=len(plan) - len(rows))
         return rows
+
+
+def _hf_suffix() -> str:
+    """What transformers' placement here (`lm.hf.hf_placement`) adds to an identity: nothing on
+    the CPU, `~cuda-bf16` on a GPU (which reads other numbers, so its stages are others)."""
+    from evu_programs.lm.hf import hf_placement, placement_suffix
+
+    return placement_suffix(hf_placement())
+
+
+def _hf_engine() -> str:
+    return f"hf{_hf_suffix()}"
 
 
 def _evaluations(c: SftCompareConfig) -> list[tuple[str, str, int | None, str]]:
