@@ -26,6 +26,7 @@ __all__ = [
     "success_tests",
     "paired",
     "seed_summary",
+    "probe_orders",
     "COLUMNS",
     "BELIEF_COLUMNS",
 ]
@@ -306,11 +307,17 @@ def _length_match(config: SftCompareConfig, stages: dict[str, Any]) -> list[str]
     return lines
 
 
-def seed_summary(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
-    """Per trained arm and decoding with several seeds: the seeds' success rates, their mean and
-    spread (standard deviation, min-max), and the pooled count with its Wilson interval."""
+def _spread(values: Sequence[float]) -> tuple[float | None, float | None]:
+    """The mean and standard deviation of `values` (None where there are too few)."""
     from statistics import mean, stdev
 
+    return (mean(values) if values else None), (stdev(values) if len(values) > 1 else None)
+
+
+def seed_summary(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
+    """Per trained arm and decoding with several seeds: the seeds' success rates, their mean and
+    spread (standard deviation, min-max), and the pooled count with its Wilson interval; and the
+    seeds' shared-probe values (`probes`, None for a seed not probed) with their mean and sd."""
     from evu_programs.results.metrics import wilson_interval
 
     groups: dict[tuple[str, str], list[EvalRow]] = {}
@@ -321,21 +328,45 @@ def seed_summary(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
     for (variant, decoding), same in groups.items():
         rates = [r.success_rate for r in same if r.success_rate is not None]
         k, n = sum(r.successes for r in same), sum(_finished(r) for r in same)
+        probes = [r.probe_A for r in same]
+        rate_mean, rate_sd = _spread(rates)
+        probe_mean, probe_sd = _spread([p for p in probes if p is not None])
         out.append(
             {
                 "variant": variant,
                 "decoding": decoding,
                 "seeds": [r.seed for r in same],
                 "rates": rates,
-                "mean": mean(rates),
-                "sd": stdev(rates) if len(rates) > 1 else None,
+                "mean": rate_mean,
+                "sd": rate_sd,
                 "min": min(rates),
                 "max": max(rates),
                 "pooled": [k, n],
                 "pooled_ci": wilson_interval(k, n) if n else None,
+                "probes": probes,
+                "probe_mean": probe_mean,
+                "probe_sd": probe_sd,
             }
         )
     return out
+
+
+def probe_orders(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
+    """For each decoding and seed with two or more probed trained arms: the arms from the highest
+    shared-probe value to the lowest, so a reader sees whether one seed's ranking is the others'."""
+    groups: dict[tuple[str, int | None], list[EvalRow]] = {}
+    for row in rows:
+        if row.model == "sft" and row.probe_A is not None:
+            groups.setdefault((row.decoding, row.seed), []).append(row)
+    return [
+        {
+            "decoding": decoding,
+            "seed": seed,
+            "order": [(r.variant, r.probe_A) for r in sorted(same, key=lambda r: -(r.probe_A or 0.0))],
+        }
+        for (decoding, seed), same in groups.items()
+        if len(same) > 1
+    ]
 
 
 def _seed_lines(summary: Sequence[dict[str, Any]]) -> list[str]:
@@ -359,6 +390,40 @@ def _seed_lines(summary: Sequence[dict[str, Any]]) -> list[str]:
             f"{', '.join(f'{r:.0%}' for r in g['rates'])} | {g['mean']:.0%} ({sd}) | "
             f"{g['min']:.0%}-{g['max']:.0%} | {pooled} |"
         )
+    return [*lines, "", *_probe_seed_lines(summary)]
+
+
+def _probe_seed_lines(summary: Sequence[dict[str, Any]]) -> list[str]:
+    probed = [g for g in summary if g.get("probe_mean") is not None]
+    if not probed:
+        return []
+    lines = [
+        "## The shared probe across training seeds",
+        "",
+        "Every seed is probed on the same shared cases, so the spread is the training noise alone "
+        "(each seed's case interval is in the main table).",
+        "",
+        "| arm | decoding | seeds | probe per seed | mean (sd) |",
+        "|---|---|---|---|---|",
+    ]
+    for g in probed:
+        sd = "n/a" if g["probe_sd"] is None else f"{g['probe_sd']:.2f}"
+        values = ", ".join("n/a" if p is None else f"{p:+.2f}" for p in g["probes"])
+        lines.append(
+            f"| {g['variant']} | {g['decoding']} | {', '.join(map(str, g['seeds']))} | {values} | "
+            f"{g['probe_mean']:+.2f} ({sd}) |"
+        )
+    return [*lines, ""]
+
+
+def _order_lines(orders: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per decoding and seed: the arms by their shared-probe value, highest first."""
+    if len({o["seed"] for o in orders}) < 2:
+        return []  # one seed: the main table already shows its order
+    lines = ["The arms by shared-probe value, highest first, seed by seed:", ""]
+    for o in orders:
+        ranked = " > ".join(f"{variant} ({value:+.2f})" for variant, value in o["order"])
+        lines.append(f"- {o['decoding']}, seed {o['seed']}: {ranked}")
     return [*lines, ""]
 
 
@@ -498,8 +563,7 @@ def write_report(
 ) -> list[Path]:
     """Write `report.md`, `results.json` and (with matplotlib) `results.png` into `out`;
     `pending` evaluations not finished yet are announced at the top."""
-    tests = success_tests(rows)
-    seeds = seed_summary(rows)
+    tests, seeds, orders = success_tests(rows), seed_summary(rows), probe_orders(rows)
     text = [
         "# SFT comparison",
         "",
@@ -527,6 +591,7 @@ def write_report(
         *_test_lines(tests),
         "",
         *_seed_lines(seeds),
+        *_order_lines(orders),
     ]
     written = [write_atomic(out / "report.md", "\n".join(text))]
     results = {
@@ -534,6 +599,7 @@ def write_report(
         "rows": [r.model_dump(mode="json") for r in rows],
         "success_tests": tests,
         "seed_summary": seeds,
+        "probe_orders": orders,
         "stages": stages,
         "pending_evaluations": pending,
     }

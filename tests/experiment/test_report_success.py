@@ -6,12 +6,22 @@ from __future__ import annotations
 import pytest
 
 from evu_programs.experiment.metrics import EvalRow
-from evu_programs.experiment.report import _test_lines, paired, seed_summary, success_tests
+from evu_programs.experiment.report import (
+    _order_lines,
+    _seed_lines,
+    _test_lines,
+    paired,
+    probe_orders,
+    seed_summary,
+    success_tests,
+)
 
 
-def row(variant: str, solved: str, seed: int | None = None, model: str = "sft") -> EvalRow:
+def row(
+    variant: str, solved: str, seed: int | None = None, model: str = "sft", probe: float | None = None
+) -> EvalRow:
     """A row over tasks t0, t1, ...: `solved` reads '1' for a success, '0' for a failure, '-' for a
-    task the row did not finish."""
+    task the row did not finish; `probe` its shared-probe value."""
     outcomes = {f"t{i}": c == "1" for i, c in enumerate(solved) if c != "-"}
     return EvalRow(
         model=model,
@@ -23,6 +33,7 @@ def row(variant: str, solved: str, seed: int | None = None, model: str = "sft") 
         successes=sum(outcomes.values()),
         success_rate=sum(outcomes.values()) / len(outcomes) if outcomes else None,
         outcomes=outcomes,
+        probe_A=probe,
     )
 
 
@@ -68,3 +79,28 @@ def test_seed_summary_spreads_each_arm_over_its_seeds() -> None:
     assert summary["seeds"] == [0, 1, 2] and summary["rates"] == [0.5, 0.75, 1.0]
     assert summary["mean"] == pytest.approx(0.75) and summary["sd"] == pytest.approx(0.25)
     assert summary["pooled"] == [8, 11]  # the unfinished task is in no count
+
+
+def test_the_probe_is_spread_over_seeds_and_ranked_seed_by_seed() -> None:
+    rows = [
+        row("react", "10", seed=0, probe=0.2),
+        row("react+evu", "10", seed=0, probe=-0.1),
+        row("react", "10", seed=1, probe=-0.3),
+        row("react+evu", "10", seed=1, probe=0.1),
+        row("react+evu", "10", seed=2),  # trained, not probed yet
+        row("react+evu", "11", model="base", probe=0.9),  # untrained: in no order
+    ]
+    react, evu = seed_summary(rows)
+    assert react["probes"] == [0.2, -0.3] and react["probe_mean"] == pytest.approx(-0.05)
+    assert react["probe_sd"] == pytest.approx(0.5 / 2**0.5)  # two values 0.5 apart
+    assert evu["probes"] == [-0.1, 0.1, None] and evu["probe_mean"] == pytest.approx(0.0)
+    text = "\n".join(_seed_lines([react, evu]))
+    assert "| react+evu | actions | 0, 1, 2 | -0.10, +0.10, n/a | +0.00 (0.14) |" in text
+    orders = probe_orders(rows)
+    assert [(o["seed"], [v for v, _ in o["order"]]) for o in orders] == [
+        (0, ["react", "react+evu"]),
+        (1, ["react+evu", "react"]),  # the order flips: one seed's ranking is not the method's
+    ]
+    lines = _order_lines(orders)
+    assert "- actions, seed 1: react+evu (+0.10) > react (-0.30)" in lines
+    assert _order_lines(orders[:1]) == []  # one seed: nothing beyond the main table
