@@ -369,18 +369,20 @@ def probe_orders(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
     ]
 
 
+def _table_head(title: str, intro: str, columns: Sequence[str]) -> list[str]:
+    """A report section's heading, its introduction and the header rows of its table."""
+    return [f"## {title}", "", intro, "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+
+
 def _seed_lines(summary: Sequence[dict[str, Any]]) -> list[str]:
     if not summary:
         return []
-    lines = [
-        "## Success across training seeds",
-        "",
+    lines = _table_head(
+        "Success across training seeds",
         "The seeds play the same held-out tasks, so the pooled count is not a sample of independent "
         "episodes; the spread across seeds is the training noise.",
-        "",
-        "| arm | decoding | seeds | success per seed | mean (sd) | min-max | pooled (95% CI) |",
-        "|---|---|---|---|---|---|---|",
-    ]
+        ("arm", "decoding", "seeds", "success per seed", "mean (sd)", "min-max", "pooled (95% CI)"),
+    )
     for g in summary:
         sd = "n/a" if g["sd"] is None else f"{g['sd']:.0%}"
         lo, hi = g["pooled_ci"] or (None, None)
@@ -397,15 +399,12 @@ def _probe_seed_lines(summary: Sequence[dict[str, Any]]) -> list[str]:
     probed = [g for g in summary if g.get("probe_mean") is not None]
     if not probed:
         return []
-    lines = [
-        "## The shared probe across training seeds",
-        "",
+    lines = _table_head(
+        "The shared probe across training seeds",
         "Every seed is probed on the same shared cases, so the spread is the training noise alone "
         "(each seed's case interval is in the main table).",
-        "",
-        "| arm | decoding | seeds | probe per seed | mean (sd) |",
-        "|---|---|---|---|---|",
-    ]
+        ("arm", "decoding", "seeds", "probe per seed", "mean (sd)"),
+    )
     for g in probed:
         sd = "n/a" if g["probe_sd"] is None else f"{g['probe_sd']:.2f}"
         values = ", ".join("n/a" if p is None else f"{p:+.2f}" for p in g["probes"])
