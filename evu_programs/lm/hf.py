@@ -32,6 +32,7 @@ from evu_programs.errors import EvuError, MissingDataError, MissingDependencyErr
 from evu_programs.lm.engine_io import request_grammar, request_messages, text_response
 from evu_programs.lm.ref import HF_PREFIX, HF_SERVED_PREFIX
 from evu_programs.settings import HF_DEVICE
+from evu_programs.util.dtypes import cuda_bf16, torch_dtype
 from evu_programs.util.threads import compute_threads  # the embedded server's rule
 
 __all__ = [
@@ -94,7 +95,7 @@ def hf_placement(device: str | None = None) -> str:
         if chosen == "cuda":
             raise EvuError("EVU_HF_DEVICE=cuda, but torch sees no GPU (`auto` falls back to the CPU)")
         return CPU_PLACEMENT
-    return f"cuda-{'bf16' if torch.cuda.is_bf16_supported() else 'fp16'}"
+    return f"cuda-{'bf16' if cuda_bf16() else 'fp16'}"
 
 
 def placement_suffix(placement: str) -> str:
@@ -117,8 +118,8 @@ def _load(path: Path, name: str, placement: str) -> tuple[Any, Any, threading.Lo
                 ) from exc
             tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
             device, dtype = placement.split("-")
-            dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
-            model = AutoModelForCausalLM.from_pretrained(path, local_files_only=True, dtype=dtypes[dtype])
+            weights = torch_dtype(dtype)
+            model = AutoModelForCausalLM.from_pretrained(path, local_files_only=True, dtype=weights)
             model.to(device).eval()
             if device == "cpu":
                 torch.set_num_threads(compute_threads())

@@ -22,6 +22,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict
 
 from evu_programs.errors import EvuError
+from evu_programs.util.dtypes import DtypeName, cuda_bf16, torch_dtype
 
 __all__ = [
     "PRECISIONS",
@@ -43,7 +44,7 @@ class PrecisionChoice(BaseModel):
     model_config = ConfigDict(frozen=True)
 
     asked: str
-    dtype: Literal["fp32", "bf16", "fp16"]
+    dtype: DtypeName
     device: str
     reason: str
 
@@ -52,7 +53,7 @@ class PrecisionChoice(BaseModel):
         return {"bf16": self.dtype == "bf16", "fp16": self.dtype == "fp16"}
 
     @property
-    def frozen_dtype(self) -> Literal["fp32", "bf16", "fp16"]:
+    def frozen_dtype(self) -> DtypeName:
         """The dtype of weights that never train (a LoRA run's base, GRPO's reference copy): the
         compute dtype on CUDA, where mixed precision casts to it anyway and the weights then take
         2 bytes a parameter instead of 4; fp32 on other devices (the CPU path keeps its numbers)."""
@@ -60,9 +61,7 @@ class PrecisionChoice(BaseModel):
 
     def torch_dtype(self, name: str | None = None) -> Any:
         """The torch dtype of `name` (fp32, bf16 or fp16; default: the compute dtype)."""
-        import torch
-
-        return {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[name or self.dtype]
+        return torch_dtype(name or self.dtype)
 
     @property
     def needs_scaler(self) -> bool:
@@ -95,7 +94,7 @@ def _native(device: str) -> tuple[bool, str]:
 
         if not torch.cuda.is_available():
             return False, "cuda: no GPU visible"
-        ok = bool(torch.cuda.is_bf16_supported())
+        ok = cuda_bf16()
         return ok, f"cuda {torch.cuda.get_device_name()}: bf16 {'supported' if ok else 'not supported'}"
     if device == "cpu":
         return _cpu_bf16()
@@ -121,5 +120,5 @@ def resolve_precision(precision: str = "auto", device: str = "cpu") -> Precision
     if precision != "auto":
         return PrecisionChoice(asked=precision, dtype=precision, device=device, reason="asked")  # type: ignore[arg-type]
     native, why = _native(device)
-    dtype: Literal["fp32", "bf16", "fp16"] = "bf16" if native else ("fp16" if device == "cuda" else "fp32")
+    dtype: DtypeName = "bf16" if native else ("fp16" if device == "cuda" else "fp32")
     return PrecisionChoice(asked="auto", dtype=dtype, device=device, reason=why)

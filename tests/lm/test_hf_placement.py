@@ -85,3 +85,21 @@ def test_the_comparison_keeps_cpu_identities_and_separates_a_gpus(gpu):
     assert SharedProbeSettings(weights=f"checkpoint{_hf_suffix()}").weights == "checkpoint~cuda-bf16"
     with pytest.raises(ValidationError):
         SharedProbeSettings(weights="gguf")
+
+
+def test_generation_and_training_read_one_dtype_table(gpu, monkeypatch):
+    """`lm.hf` and `train.precision` name dtypes the same way (`util.dtypes`), and both see the
+    same GPU bf16 answer: a GPU without bf16 generates in fp16 and trains in fp16."""
+    from evu_programs.lm.hf import hf_placement
+    from evu_programs.train.precision import native_bf16, resolve_precision
+    from evu_programs.util.dtypes import DTYPE_NAMES, torch_dtype
+
+    assert [torch_dtype(name) for name in DTYPE_NAMES] == [torch.float32, torch.bfloat16, torch.float16]
+    gpu(bf16=False)
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda *args: "a test GPU without bf16")
+    assert hf_placement("cuda") == "cuda-fp16"
+    assert not native_bf16("cuda")
+    choice = resolve_precision("auto", "cuda")
+    assert choice.dtype == "fp16" and choice.torch_dtype() is torch_dtype("fp16")
+    gpu(bf16=True)
+    assert hf_placement("cuda") == "cuda-bf16" and resolve_precision("auto", "cuda").dtype == "bf16"
