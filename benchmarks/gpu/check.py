@@ -6,7 +6,9 @@ their speed and peak memory, compared with the memory arithmetic of `benchmarks/
 
 For every size: `train_sft` with full fine-tuning and LoRA r16, each with and without gradient
 checkpointing, in bf16 on CUDA; then one `train_grpo` step (the paper's recipe, G=6, LoRA r16)
-on the light env at the last size. Each row runs in a fresh process (`measure.py`). Nothing is
+on the light env at the last size; then, at the last size too, generation through `--model hf:DIR`
+(the way the SFT comparison plays and probes its checkpoints), on the GPU in bf16 where one is
+visible. Each row runs in a fresh process (`measure.py`). Nothing is
 downloaded: the models and their tokenizer are made here (`offline_lm.py`), the tokenizer trained
 on the prompts of a scripted light-env episode.
 
@@ -15,7 +17,9 @@ row is run at two sample lengths (the same batch); the line through the two peak
 zero tokens, is the row's `states`, and that is compared with the arithmetic (the GRPO row, whose
 lengths the episodes set, compares its peak). On CUDA the check fails when one is more than
 `--tolerance` (20%) off, or a row fails; on the CPU (peak RSS) only the table's columns and that
-every row ran are checked. Prints a markdown table; `--json FILE` also writes the rows."""
+every row ran are checked. The generation row fails the check on CUDA when it did not run on the
+GPU (its placement is not `cuda-*`, or its peak is below the weights' bf16 bytes). Prints a
+markdown table and a generation line; `--json FILE` also writes the rows."""
 
 from __future__ import annotations
 
@@ -36,11 +40,11 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))  # benchmarks/: train_memory's arithmetic
 
-from measure import GRPO, SETTINGS  # noqa: E402
+from measure import GENERATE, GRPO, SETTINGS  # noqa: E402
 from offline_lm import SHAPES, build_base, build_tokenizer  # noqa: E402
 from train_memory import state_gb  # noqa: E402
 
-__all__ = ["COLUMNS", "judge", "main", "table", "verdict"]
+__all__ = ["COLUMNS", "generation_line", "generation_problems", "judge", "main", "table", "verdict"]
 
 COLUMNS = ["model", "run", "params", "trained", "tokens/step", "steps/s", "tokens/s", "peak GB",
            "states GB", "table GB", "off"]  # fmt: skip
@@ -115,7 +119,8 @@ def run_row(what: str, setting: str, base: Path, args: argparse.Namespace) -> di
     lines = done.stdout.strip().splitlines()
     if done.returncode != 0 or not lines:
         tail = (done.stderr.strip() or done.stdout.strip() or f"exit {done.returncode}").splitlines()
-        return {"run": GRPO if what == "grpo" else f"SFT {setting}", "error": tail[-1][:200]}
+        named = {"grpo": GRPO, "generate": GENERATE}
+        return {"run": named.get(what, f"SFT {setting}"), "error": tail[-1][:200]}
     return json.loads(lines[-1])
 
 
@@ -153,6 +158,29 @@ def table(rows: list[tuple[str, dict[str, Any]]]) -> str:
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(_cells(size, row)) + " |" for size, row in rows]
     return "\n".join(lines)
+
+
+def generation_line(row: dict[str, Any], size: str) -> str:
+    """The generation row as one line of the report."""
+    if "error" in row:
+        return f"{GENERATE} ({size}): failed: {row['error']}"
+    return (f"{GENERATE} ({size}, `{row['model']}`): placement {row['placement']}, {row['calls']} calls of "
+            f"~{row['tokens_per_step']} tokens with top-5 log-probabilities, {row['tokens_per_s']:.0f} "
+            f"tokens/s after the first call, peak {row['peak_bytes'] / 1e9:.2f} GB")  # fmt: skip
+
+
+def generation_problems(row: dict[str, Any], device: str, params: int) -> list[str]:
+    """What fails the check in the generation row: it did not run; on CUDA, it did not run on
+    the GPU (placement not `cuda-*`, or a peak below 90% of the weights' 2 bytes a parameter)."""
+    if "error" in row:
+        return [f"failed rows: {GENERATE}"]
+    if device != "cuda":
+        return []
+    weights = 2 * params * 0.9
+    if not row["placement"].startswith("cuda-") or row["peak_bytes"] < weights:
+        gb = row["peak_bytes"] / 1e9
+        return [f"{GENERATE} did not run on the GPU: placement {row['placement']}, peak {gb:.2f} GB"]
+    return []
 
 
 def machine(device: str) -> str:
@@ -223,7 +251,7 @@ def scratch(device: str) -> Path | None:
 
 def main() -> int:
     """Run the check; 0 when every row ran (and, on CUDA, every memory figure is within the
-    tolerance of the arithmetic), else 1."""
+    tolerance of the arithmetic and the generation ran on the GPU), else 1."""
     args = _arguments()
     import torch
 
@@ -232,16 +260,23 @@ def main() -> int:
         return 1
     with tempfile.TemporaryDirectory(prefix="evu-gpu-check-", dir=args.work or scratch(args.device)) as work:
         args.work = Path(work)
-        rows = measure_all(args, prepare(args.size, args.device, args.work))
+        bases = prepare(args.size, args.device, args.work)
+        rows = measure_all(args, bases)
+        size = list(bases)[-1]
+        generated = run_row("generate", "", bases[size], args)
+        params = parameters(bases[size])[0]
     print(f"device: {machine(args.device)}\n")
     print(table(rows))
+    print(f"\n{generation_line(generated, size)}")
     print(f"\nSFT: batch {args.batch}, {args.short} and {args.long} tokens a sample, {args.precision}; "
           "steps/s and tokens/s at the longer length; states: the two peaks taken back to 0 tokens. "
           "GRPO: tokens/step = prompt + completion tokens of its samples, tokens/s = generated tokens "
           "per rollout second, compared by its peak.")  # fmt: skip
     if args.json:
-        args.json.write_text(json.dumps([{"model": s, **r} for s, r in rows], indent=2))
+        kept = [{"model": s, **r} for s, r in rows] + [{"size": size, **generated}]
+        args.json.write_text(json.dumps(kept, indent=2))
     problems = verdict(rows, args.device, args.tolerance)
+    problems += generation_problems(generated, args.device, params)
     for line in problems:
         print(f"\n{line}")
     return 1 if problems else 0

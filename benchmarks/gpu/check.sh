@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The GPU check in one go: SFT (full and LoRA r16, with and without gradient checkpointing, bf16)
 # and one GRPO step (G=6, LoRA r16, light env) through the product's trainers, on random-weight
-# Qwen2.5-0.5B- and 1.5B-shaped models built offline; prints the steps/s, tokens/s and peak
-# memory table and fails when a peak is more than 20% off benchmarks/train_memory.py's
-# arithmetic (details: benchmarks/gpu/check.py). About 5-6 minutes on one H100 (an estimate:
+# Qwen2.5-0.5B- and 1.5B-shaped models built offline, then generation through --model hf:DIR on
+# the GPU; prints the steps/s, tokens/s and peak memory table and the generation line, and fails
+# when a peak is more than 20% off benchmarks/train_memory.py's arithmetic or the generation did
+# not run on the GPU (details: benchmarks/gpu/check.py). About 5-6 minutes on one H100 (an estimate:
 # no card has run it yet).
 #
 #   bash benchmarks/gpu/check.sh [--wheels DIR] [check.py options]
@@ -63,7 +64,7 @@ import sys
 
 for name in ("torch", "transformers", "peft", "accelerate", "trl", "datasets", "dspy", "litellm",
              "pydantic", "jinja2", "diskcache", "evu_programs.train.sft", "evu_programs.train.grpo",
-             "evu_programs.testing.lightenv"):
+             "evu_programs.testing.lightenv", "evu_programs.lm.hf"):
     try:
         importlib.import_module(name)
     except ImportError as exc:

@@ -10,6 +10,12 @@ first two steps (warm-up, the first optimiser state) left out.
 `grpo`: one step of `evu_programs.train.train_grpo` on the light env, the paper's recipe with
 G=6 and LoRA r16, one task, and its peak memory, timings and token counts.
 
+`generate`: `--model hf:DIR` as the SFT comparison plays and probes a checkpoint: `hf_lm` on the
+checkpoint at `--device`'s placement (`lm.hf.hf_placement`: CUDA in bf16 where a GPU is visible),
+`--steps` greedy calls of `--max-response` tokens on a light-env prompt, each asking for the top-5
+log-probabilities the probes read; its placement, model string, generated tokens a second and peak
+memory (on CUDA, what shows the weights went to the GPU).
+
 Prints one JSON line, the row's figures."""
 
 from __future__ import annotations
@@ -45,7 +51,9 @@ WARMUP = 2  # steps left out of the rates
 PRELOAD = {
     "sft": ("trl", "datasets", "peft", "evu_programs.train.sft"),
     "grpo": ("peft", "evu_programs.train.grpo"),
+    "generate": ("transformers", "dspy", "evu_programs.lm.hf"),
 }
+GENERATE = "hf:DIR generation"
 
 
 class Peak:
@@ -160,6 +168,38 @@ def grpo_row(args: argparse.Namespace, work: Path) -> dict[str, Any]:
     }  # fmt: skip
 
 
+def generate_row(args: argparse.Namespace, work: Path) -> dict[str, Any]:
+    """`--steps` greedy calls through `hf_lm(--base)` on `--device`, the first one (which loads
+    the weights) left out of the rate, each with the top-5 log-probabilities."""
+    import time
+
+    from evu_programs.lm.hf import hf_lm, hf_placement
+
+    words = (Path(args.base) / "corpus.txt").read_text(encoding="utf-8").split()
+    placement = hf_placement(args.device)
+    times, generated = [], []
+    with Peak(args.device) as peak:
+        lm = hf_lm(args.base, device=args.device, cache=False)
+        for step in range(args.steps):
+            prompt = " ".join(words[step : step + 200])  # a new prompt each call
+            start = time.perf_counter()
+            out = lm(messages=[{"role": "user", "content": prompt}], max_tokens=args.max_response,
+                     logprobs=True, top_logprobs=5)[0]  # fmt: skip
+            times.append(time.perf_counter() - start)
+            generated.append(len(out["logprobs"]["content"]))
+    rated = slice(1, None) if len(times) > 1 else slice(None)
+    return {
+        "run": GENERATE,
+        "placement": placement,
+        "model": lm.model,
+        "calls": len(times),
+        "tokens_per_step": sum(generated) // len(generated),
+        "steps_per_s": len(times[rated]) / sum(times[rated]),
+        "tokens_per_s": sum(generated[rated]) / sum(times[rated]),
+        "peak_bytes": peak.bytes,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", choices=list(PRELOAD))
@@ -171,7 +211,7 @@ def main() -> None:
     parser.add_argument("--short", type=int, default=128, help="tokens a sample, short run")
     parser.add_argument("--long", type=int, default=1024, help="tokens a sample, long run")
     parser.add_argument("--steps", type=int, default=8, help="steps of the long run")
-    parser.add_argument("--max-response", type=int, default=48, help="GRPO: tokens per LM call")
+    parser.add_argument("--max-response", type=int, default=48, help="GRPO, generate: tokens per LM call")
     parser.add_argument("--work", default=None, help="scratch folder (default: a new temporary one)")
     args = parser.parse_args()
     for module in PRELOAD[args.what]:  # their import is not the run's memory
@@ -179,7 +219,8 @@ def main() -> None:
 
     work = Path(tempfile.mkdtemp(prefix="evu-gpu-check-", dir=args.work))
     try:
-        row = grpo_row(args, work) if args.what == "grpo" else sft_row(args, work)
+        rows = {"grpo": grpo_row, "generate": generate_row, "sft": sft_row}
+        row = rows[args.what](args, work)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(json.dumps(row), flush=True)

@@ -57,7 +57,12 @@ def test_the_cpu_half_prints_every_row_in_the_tables_columns(check, tmp_path):
         assert all(float(c) >= 0 for c in numbers) and float(cells[5]) > 0 and float(cells[6]) > 0
         assert cells[10].endswith("%")
     assert [body[i][8] != "-" for i in range(len(RUNS))] == [True] * 4 + [False]  # GRPO: peak only
+    generation = next(line for line in lines if line.startswith("hf:DIR generation (tiny, `hf/"))
+    assert "placement cpu-fp32" in generation and "~cuda" not in generation, generation
     rows = json.loads(rows_file.read_text())
+    generated = rows.pop()
+    assert generated["run"] == "hf:DIR generation" and generated["calls"] == 4
+    assert generated["tokens_per_s"] > 0 and generated["placement"] == "cpu-fp32"
     grpo = rows[-1]["grpo"]
     assert grpo["episodes"] == 6 and grpo["samples"] > 0 and grpo["generated"] > 0  # one step, G=6
     assert all(r["short"]["tokens_per_step"] < r["tokens_per_step"] for r in rows[:4])
@@ -84,6 +89,22 @@ def test_only_cuda_holds_the_memory_to_the_arithmetic_and_any_failed_row_fails(c
     assert check.verdict(far, "cpu", 0.2) == []
     failed = [("tiny", {"run": "SFT full", "error": "boom"})]
     assert check.verdict(failed, "cpu", 0.2) == ["failed rows: tiny SFT full"]
+
+
+def test_the_generation_row_fails_on_cuda_unless_the_weights_went_to_the_gpu(check):
+    """1e9 parameters are 2 GB in bf16: a CUDA peak below 90% of that means they stayed behind."""
+    on_gpu = {"run": "hf:DIR generation", "placement": "cuda-bf16", "peak_bytes": 2.1e9}
+    assert check.generation_problems(on_gpu, "cuda", 10**9) == []
+    assert check.generation_problems({**on_gpu, "peak_bytes": 1e6}, "cuda", 10**9) == [
+        "hf:DIR generation did not run on the GPU: placement cuda-bf16, peak 0.00 GB"
+    ]
+    on_cpu = {**on_gpu, "placement": "cpu-fp32"}
+    assert check.generation_problems(on_cpu, "cuda", 10**9)[0].startswith("hf:DIR generation did not run")
+    assert check.generation_problems(on_cpu, "cpu", 10**9) == []
+    assert check.generation_problems({"run": "hf:DIR generation", "error": "boom"}, "cpu", 1) == [
+        "failed rows: hf:DIR generation"
+    ]
+    assert check.generation_line({"error": "boom"}, "tiny") == "hf:DIR generation (tiny): failed: boom"
 
 
 def test_the_arithmetic_is_the_documented_table():
