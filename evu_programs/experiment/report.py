@@ -17,7 +17,7 @@ from evu_programs.experiment.config import SftCompareConfig
 from evu_programs.experiment.metrics import EvalRow
 from evu_programs.fileio import write_atomic
 from evu_programs.lm.ref import ModelRef
-from evu_programs.results.metrics import fisher_exact, mcnemar_exact
+from evu_programs.results.metrics import fisher_exact, mcnemar_exact, sign_flip_exact
 
 __all__ = [
     "write_report",
@@ -369,6 +369,72 @@ def probe_orders(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
     ]
 
 
+def seed_pair_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
+    """For each decoding and every two trained arms that share two or more seeds: per shared
+    seed, the tasks each arm alone solved; how many seeds each arm solved more tasks
+    in, with the sign test over those seeds (`seed_p`: each training run a unit; with 3 seeds it
+    cannot go below 0.25); and the pooled tasks-alone counts with an exact sign-flip test that
+    swaps the arms of a task on every seed at once (`task_p`: each task a unit, the trained
+    models held fixed, so it speaks of these models, not of training in general)."""
+    by: dict[tuple[str, str], dict[int, EvalRow]] = {}
+    for row in rows:
+        if row.model == "sft" and row.seed is not None and row.outcomes:
+            by.setdefault((row.decoding, row.variant), {})[row.seed] = row
+    out = []
+    for (decoding, arm_a), (other, arm_b) in itertools.combinations(by, 2):
+        seeds = sorted(by[(decoding, arm_a)].keys() & by[(other, arm_b)].keys())
+        if decoding != other or len(seeds) < 2:
+            continue
+        alone: list[list[int]] = []
+        per_task: dict[str, int] = {}
+        for seed in seeds:
+            a, b = by[(decoding, arm_a)][seed].outcomes, by[(other, arm_b)][seed].outcomes
+            shared = a.keys() & b.keys()
+            alone.append([sum(a[t] and not b[t] for t in shared), sum(b[t] and not a[t] for t in shared)])
+            for task in shared:
+                per_task[task] = per_task.get(task, 0) + int(a[task]) - int(b[task])
+        a_ahead, b_ahead = sum(x > y for x, y in alone), sum(x < y for x, y in alone)
+        out.append(
+            {
+                "decoding": decoding,
+                "a": arm_a,
+                "b": arm_b,
+                "seeds": seeds,
+                "per_seed": alone,
+                "a_ahead": a_ahead,
+                "b_ahead": b_ahead,
+                "seed_p": mcnemar_exact(a_ahead, b_ahead),
+                "a_only": sum(x for x, _ in alone),
+                "b_only": sum(y for _, y in alone),
+                "task_p": sign_flip_exact(list(per_task.values())),
+            }
+        )
+    return out
+
+
+def _seed_pair_lines(tests: Sequence[dict[str, Any]]) -> list[str]:
+    if not tests:
+        return []
+    lines = _table_head(
+        "Arm against arm across training seeds",
+        "Each seed trains both arms afresh and plays the same tasks. Alone: the tasks one arm alone "
+        "solved, seed by seed. Seeds ahead: in how many seeds each arm solved more, with the sign "
+        "test over the seeds (a training run is the unit). Pooled: the tasks-alone counts over the "
+        "seeds, with an exact sign-flip test that swaps the arms of a task on every seed at once (a "
+        "task is the unit and the trained models are held fixed, so it is about these models, not "
+        "about what training gives in general).",
+        ("arms", "decoding", "seeds", "alone per seed", "seeds ahead (p)", "pooled alone (p)"),
+    )
+    for t in tests:
+        alone = ", ".join(f"{a}/{b}" for a, b in t["per_seed"])
+        lines.append(
+            f"| {t['a']} against {t['b']} | {t['decoding']} | {', '.join(map(str, t['seeds']))} | {alone} | "
+            f"{t['a_ahead']} against {t['b_ahead']} ({t['seed_p']:.2g}) | "
+            f"{t['a_only']} against {t['b_only']} ({t['task_p']:.2g}) |"
+        )
+    return [*lines, ""]
+
+
 def _table_head(title: str, intro: str, columns: Sequence[str]) -> list[str]:
     """A report section's heading, its introduction and the header rows of its table."""
     return [f"## {title}", "", intro, "", "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
@@ -563,6 +629,7 @@ def write_report(
     """Write `report.md`, `results.json` and (with matplotlib) `results.png` into `out`;
     `pending` evaluations not finished yet are announced at the top."""
     tests, seeds, orders = success_tests(rows), seed_summary(rows), probe_orders(rows)
+    across = seed_pair_tests(rows)
     text = [
         "# SFT comparison",
         "",
@@ -590,6 +657,7 @@ def write_report(
         *_test_lines(tests),
         "",
         *_seed_lines(seeds),
+        *_seed_pair_lines(across),
         *_order_lines(orders),
     ]
     written = [write_atomic(out / "report.md", "\n".join(text))]
@@ -598,6 +666,7 @@ def write_report(
         "rows": [r.model_dump(mode="json") for r in rows],
         "success_tests": tests,
         "seed_summary": seeds,
+        "seed_pair_tests": across,
         "probe_orders": orders,
         "stages": stages,
         "pending_evaluations": pending,

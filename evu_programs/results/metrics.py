@@ -22,6 +22,7 @@ __all__ = [
     "proportion_text",
     "fisher_exact",
     "mcnemar_exact",
+    "sign_flip_exact",
     "SplitSummary",
     "summarize",
     "format_summary",
@@ -97,6 +98,25 @@ def mcnemar_exact(a_only: int, b_only: int) -> float:
         return 1.0
     # Integer sums, then one division: exact for any n the report meets.
     return min(1.0, 2 * sum(math.comb(n, i) for i in range(low + 1)) / 2**n)
+
+
+def sign_flip_exact(differences: Sequence[int]) -> float:
+    """Two-sided p-value of the exact sign-flip (randomization) test on integer `differences`,
+    one a unit (e.g. a task's wins of arm a minus arm b, summed over the seeds that played it):
+    under the null each unit's sign is a fair coin, independently; the p-value is the share of
+    the 2^n sign patterns whose sum is at least as far from 0 as the observed one. Zeros do not
+    move the sum and drop out. With one difference of +-1 a unit it is `mcnemar_exact`."""
+    counts: dict[int, int] = {0: 1}  # sum -> number of sign patterns reaching it
+    for d in (abs(int(x)) for x in differences):
+        if d:
+            shifted: dict[int, int] = {}
+            for total, ways in counts.items():
+                for moved in (total + d, total - d):
+                    shifted[moved] = shifted.get(moved, 0) + ways
+            counts = shifted
+    observed = abs(sum(int(x) for x in differences))
+    patterns = sum(counts.values())
+    return min(1.0, sum(w for total, w in counts.items() if abs(total) >= observed) / patterns)
 
 
 class SplitSummary(BaseModel):

@@ -9,12 +9,15 @@ from evu_programs.experiment.metrics import EvalRow
 from evu_programs.experiment.report import (
     _order_lines,
     _seed_lines,
+    _seed_pair_lines,
     _test_lines,
     paired,
     probe_orders,
+    seed_pair_tests,
     seed_summary,
     success_tests,
 )
+from evu_programs.results.metrics import mcnemar_exact
 
 
 def row(
@@ -104,3 +107,30 @@ def test_the_probe_is_spread_over_seeds_and_ranked_seed_by_seed() -> None:
     lines = _order_lines(orders)
     assert "- actions, seed 1: react+evu (+0.10) > react (-0.30)" in lines
     assert _order_lines(orders[:1]) == []  # one seed: nothing beyond the main table
+
+
+def test_arms_are_compared_across_seeds_with_the_task_as_the_unit() -> None:
+    """ReAct alone solves one task on each of three seeds, twice the same task: the pooled 3 to 0
+    would give McNemar p = 0.25 if the three were separate tasks, but t0 counts once with weight
+    2, so the sign flip over tasks gives 0.5 (sums of +-2 +-1: 3 of 4 patterns below 3)."""
+    rows = [
+        row("react", "1100", seed=0),
+        row("react+evu", "0100", seed=0),
+        row("react", "1110", seed=1),
+        row("react+evu", "0110", seed=1),
+        row("react", "1001", seed=2),
+        row("react+evu", "1000", seed=2),
+        row("react+dbi", "1111", seed=0),  # one seed only: compared with nothing across seeds
+        row("react", "1111", model="base"),  # untrained: not an arm
+    ]
+    (test,) = seed_pair_tests(rows)
+    assert (test["a"], test["b"], test["seeds"]) == ("react", "react+evu", [0, 1, 2])
+    assert test["per_seed"] == [[1, 0], [1, 0], [1, 0]]
+    assert (test["a_ahead"], test["b_ahead"], test["seed_p"]) == (3, 0, pytest.approx(0.25))
+    assert (test["a_only"], test["b_only"]) == (3, 0)
+    assert test["task_p"] == pytest.approx(0.5) and mcnemar_exact(3, 0) == pytest.approx(0.25)
+    lines = _seed_pair_lines([test])
+    assert lines[0] == "## Arm against arm across training seeds"
+    cells = "| react against react+evu | actions | 0, 1, 2 | 1/0, 1/0, 1/0 |"
+    assert f"{cells} 3 against 0 (0.25) | 3 against 0 (0.5) |" in lines
+    assert _seed_pair_lines([]) == []

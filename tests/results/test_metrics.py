@@ -13,6 +13,7 @@ from evu_programs.results.metrics import (
     format_summary,
     mcnemar_exact,
     show,
+    sign_flip_exact,
     summarize,
     wilson_interval,
 )
@@ -258,3 +259,23 @@ def test_proportion_text_writes_the_count_the_rate_and_the_interval():
     assert proportion_text(3, 20) == "3/20 = 15% (5%-36%)"
     assert proportion_text(0, 12) == "0/12 = 0% (0%-24%)"
     assert proportion_text(0, 0) == "n/a"
+
+
+@pytest.mark.parametrize(
+    ("differences", "p"),
+    [
+        ([2, 1, -1], 6 / 8),  # sums of +-2 +-1 +-1: 4 2 2 0 0 -2 -2 -4; |sum| >= 2 in 6 of 8
+        ([3, 3], 2 / 4),  # 6, 0, 0, -6: only the two extremes reach 6
+        ([0, 0, 1], 1.0),  # zeros drop out: one unit of 1 is a fair coin
+        ([], 1.0),
+    ],
+)
+def test_sign_flip_exact_known_values(differences: list[int], p: float) -> None:
+    assert sign_flip_exact(differences) == pytest.approx(p, rel=1e-12)
+    assert sign_flip_exact([-d for d in differences]) == pytest.approx(p, rel=1e-12)
+
+
+def test_sign_flip_exact_on_units_of_one_is_mcnemar() -> None:
+    for a_only, b_only in [(7, 0), (3, 6), (10, 1), (4, 4)]:
+        units = [1] * a_only + [-1] * b_only
+        assert sign_flip_exact(units) == pytest.approx(mcnemar_exact(a_only, b_only), rel=1e-12)
