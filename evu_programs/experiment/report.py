@@ -376,40 +376,45 @@ def seed_pair_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
     cannot go below 0.25); and the pooled tasks-alone counts with an exact sign-flip test that
     swaps the arms of a task on every seed at once (`task_p`: each task a unit, the trained
     models held fixed, so it speaks of these models, not of training in general)."""
-    by: dict[tuple[str, str], dict[int, EvalRow]] = {}
+    by: dict[str, dict[str, dict[int, EvalRow]]] = {}  # decoding -> arm -> seed -> row
     for row in rows:
         if row.model == "sft" and row.seed is not None and row.outcomes:
-            by.setdefault((row.decoding, row.variant), {})[row.seed] = row
+            by.setdefault(row.decoding, {}).setdefault(row.variant, {})[row.seed] = row
     out = []
-    for (decoding, arm_a), (other, arm_b) in itertools.combinations(by, 2):
-        seeds = sorted(by[(decoding, arm_a)].keys() & by[(other, arm_b)].keys())
-        if decoding != other or len(seeds) < 2:
-            continue
-        alone: list[list[int]] = []
-        per_task: dict[str, int] = {}
-        for seed in seeds:
-            a, b = by[(decoding, arm_a)][seed].outcomes, by[(other, arm_b)][seed].outcomes
-            shared = a.keys() & b.keys()
-            alone.append([sum(a[t] and not b[t] for t in shared), sum(b[t] and not a[t] for t in shared)])
-            for task in shared:
-                per_task[task] = per_task.get(task, 0) + int(a[task]) - int(b[task])
-        a_ahead, b_ahead = sum(x > y for x, y in alone), sum(x < y for x, y in alone)
-        out.append(
-            {
-                "decoding": decoding,
-                "a": arm_a,
-                "b": arm_b,
-                "seeds": seeds,
-                "per_seed": alone,
-                "a_ahead": a_ahead,
-                "b_ahead": b_ahead,
-                "seed_p": mcnemar_exact(a_ahead, b_ahead),
-                "a_only": sum(x for x, _ in alone),
-                "b_only": sum(y for _, y in alone),
-                "task_p": sign_flip_exact(list(per_task.values())),
-            }
-        )
+    for decoding, arms in by.items():
+        for arm_a, arm_b in itertools.combinations(arms, 2):
+            seeds = sorted(arms[arm_a].keys() & arms[arm_b].keys())
+            if len(seeds) >= 2:
+                pairs = [(arms[arm_a][s], arms[arm_b][s]) for s in seeds]
+                out.append(_across_seeds(decoding, arm_a, arm_b, pairs))
     return out
+
+
+def _across_seeds(
+    decoding: str, arm_a: str, arm_b: str, pairs: Sequence[tuple[EvalRow, EvalRow]]
+) -> dict[str, Any]:
+    """`seed_pair_tests`'s entry for two arms, from their rows of each shared seed."""
+    alone: list[list[int]] = []
+    per_task: dict[str, int] = {}
+    for a, b in pairs:
+        pair = paired(a, b)  # None: the seed's rows share no finished task
+        alone.append([pair["a_only"], pair["b_only"]] if pair else [0, 0])
+        for task in a.outcomes.keys() & b.outcomes.keys():
+            per_task[task] = per_task.get(task, 0) + int(a.outcomes[task]) - int(b.outcomes[task])
+    a_ahead, b_ahead = sum(x > y for x, y in alone), sum(x < y for x, y in alone)
+    return {
+        "decoding": decoding,
+        "a": arm_a,
+        "b": arm_b,
+        "seeds": [a.seed for a, _ in pairs],
+        "per_seed": alone,
+        "a_ahead": a_ahead,
+        "b_ahead": b_ahead,
+        "seed_p": mcnemar_exact(a_ahead, b_ahead),
+        "a_only": sum(x for x, _ in alone),
+        "b_only": sum(y for _, y in alone),
+        "task_p": sign_flip_exact(list(per_task.values())),
+    }
 
 
 def _seed_pair_lines(tests: Sequence[dict[str, Any]]) -> list[str]:

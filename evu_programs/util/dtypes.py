@@ -6,12 +6,12 @@ can never disagree. Torch is imported only when a function is called."""
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 __all__ = ["DTYPE_NAMES", "DtypeName", "cuda_bf16", "torch_dtype"]
 
 DtypeName = Literal["fp32", "bf16", "fp16"]
-DTYPE_NAMES: tuple[str, ...] = ("fp32", "bf16", "fp16")
+DTYPE_NAMES: tuple[str, ...] = get_args(DtypeName)
 
 
 def torch_dtype(name: str) -> Any:
