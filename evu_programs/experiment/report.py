@@ -17,7 +17,7 @@ from evu_programs.experiment.config import SftCompareConfig
 from evu_programs.experiment.metrics import EvalRow
 from evu_programs.fileio import write_atomic
 from evu_programs.lm.ref import ModelRef
-from evu_programs.results.metrics import fisher_exact, mcnemar_exact, sign_flip_exact
+from evu_programs.results.metrics import fisher_exact, holm_adjust, mcnemar_exact, sign_flip_exact
 
 __all__ = [
     "write_report",
@@ -375,7 +375,9 @@ def seed_pair_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
     in, with the sign test over those seeds (`seed_p`: each training run a unit; with 3 seeds it
     cannot go below 0.25); and the pooled tasks-alone counts with an exact sign-flip test that
     swaps the arms of a task on every seed at once (`task_p`: each task a unit, the trained
-    models held fixed, so it speaks of these models, not of training in general)."""
+    models held fixed, so it speaks of these models, not of training in general). Each p-value
+    has its Holm adjustment beside it (`seed_p_holm`, `task_p_holm`), the family being every pair
+    of arms of the same decoding, so a reader who compares all the pairs is not misled by one."""
     by: dict[str, dict[str, dict[int, EvalRow]]] = {}  # decoding -> arm -> seed -> row
     for row in rows:
         if row.model == "sft" and row.seed is not None and row.outcomes:
@@ -387,6 +389,11 @@ def seed_pair_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
             if len(seeds) >= 2:
                 pairs = [(arms[arm_a][s], arms[arm_b][s]) for s in seeds]
                 out.append(_across_seeds(decoding, arm_a, arm_b, pairs))
+    for decoding in by:
+        family = [t for t in out if t["decoding"] == decoding]
+        for key in ("seed_p", "task_p"):
+            for test, adjusted in zip(family, holm_adjust([t[key] for t in family]), strict=True):
+                test[f"{key}_holm"] = adjusted
     return out
 
 
@@ -427,15 +434,16 @@ def _seed_pair_lines(tests: Sequence[dict[str, Any]]) -> list[str]:
         "test over the seeds (a training run is the unit). Pooled: the tasks-alone counts over the "
         "seeds, with an exact sign-flip test that swaps the arms of a task on every seed at once (a "
         "task is the unit and the trained models are held fixed, so it is about these models, not "
-        "about what training gives in general).",
-        ("arms", "decoding", "seeds", "alone per seed", "seeds ahead (p)", "pooled alone (p)"),
+        "about what training gives in general). Beside each p-value, its Holm adjustment over every "
+        "pair of arms of the decoding: read that one when asking whether any pair differs.",
+        ("arms", "decoding", "seeds", "alone per seed", "seeds ahead (p; Holm)", "pooled alone (p; Holm)"),
     )
     for t in tests:
         alone = ", ".join(f"{a}/{b}" for a, b in t["per_seed"])
         lines.append(
             f"| {t['a']} against {t['b']} | {t['decoding']} | {', '.join(map(str, t['seeds']))} | {alone} | "
-            f"{t['a_ahead']} against {t['b_ahead']} ({t['seed_p']:.2g}) | "
-            f"{t['a_only']} against {t['b_only']} ({t['task_p']:.2g}) |"
+            f"{t['a_ahead']} against {t['b_ahead']} ({t['seed_p']:.2g}; {t['seed_p_holm']:.2g}) | "
+            f"{t['a_only']} against {t['b_only']} ({t['task_p']:.2g}; {t['task_p_holm']:.2g}) |"
         )
     return [*lines, ""]
 

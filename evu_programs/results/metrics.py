@@ -23,6 +23,7 @@ __all__ = [
     "fisher_exact",
     "mcnemar_exact",
     "sign_flip_exact",
+    "holm_adjust",
     "SplitSummary",
     "summarize",
     "format_summary",
@@ -117,6 +118,20 @@ def sign_flip_exact(differences: Sequence[int]) -> float:
     observed = abs(sum(int(x) for x in differences))
     patterns = sum(counts.values())
     return min(1.0, sum(w for total, w in counts.items() if abs(total) >= observed) / patterns)
+
+
+def holm_adjust(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p-values, in their given order: the i-th
+    smallest is multiplied by (m - i + 1), kept from falling below the one before it, and capped
+    at 1. An adjusted value below alpha rejects that hypothesis with the family-wise error rate
+    held at alpha, whatever the dependence between the tests."""
+    m = len(p_values)
+    adjusted = [1.0] * m
+    running = 0.0
+    for rank, index in enumerate(sorted(range(m), key=lambda i: p_values[i])):
+        running = max(running, min(1.0, (m - rank) * p_values[index]))
+        adjusted[index] = running
+    return adjusted
 
 
 class SplitSummary(BaseModel):

@@ -17,7 +17,7 @@ from evu_programs.experiment.report import (
     seed_summary,
     success_tests,
 )
-from evu_programs.results.metrics import mcnemar_exact
+from evu_programs.results.metrics import holm_adjust, mcnemar_exact
 
 
 def row(
@@ -132,5 +132,30 @@ def test_arms_are_compared_across_seeds_with_the_task_as_the_unit() -> None:
     lines = _seed_pair_lines([test])
     assert lines[0] == "## Arm against arm across training seeds"
     cells = "| react against react+evu | actions | 0, 1, 2 | 1/0, 1/0, 1/0 |"
-    assert f"{cells} 3 against 0 (0.25) | 3 against 0 (0.5) |" in lines
+    assert f"{cells} 3 against 0 (0.25; 0.25) | 3 against 0 (0.5; 0.5) |" in lines  # a family of one
     assert _seed_pair_lines([]) == []
+
+
+def test_the_across_seed_p_values_are_holm_adjusted_over_the_pairs_of_a_decoding() -> None:
+    """Three arms on two seeds make three pairs: each adjusted p is Holm's over those three."""
+    rows = [
+        row("react", "111111", seed=0),
+        row("react", "111111", seed=1),
+        row("react+evu", "000000", seed=0),
+        row("react+evu", "000000", seed=1),
+        row("react+dbi", "111100", seed=0),
+        row("react+dbi", "111110", seed=1),
+    ]
+    tests = seed_pair_tests(rows)
+    assert [(t["a"], t["b"]) for t in tests] == [
+        ("react", "react+evu"),
+        ("react", "react+dbi"),
+        ("react+evu", "react+dbi"),
+    ]
+    for key in ("seed_p", "task_p"):
+        raw = [t[key] for t in tests]
+        assert [t[f"{key}_holm"] for t in tests] == holm_adjust(raw)
+    # ReAct against EVU: 6 tasks that ReAct won on both seeds, 2^-5 two-sided; the smallest of
+    # the three, so Holm multiplies it by 3.
+    assert tests[0]["task_p"] == pytest.approx(2 / 2**6)
+    assert tests[0]["task_p_holm"] == pytest.approx(3 * 2 / 2**6)

@@ -11,6 +11,7 @@ from evu_programs.results.metrics import (
     error_headline,
     fisher_exact,
     format_summary,
+    holm_adjust,
     mcnemar_exact,
     show,
     sign_flip_exact,
@@ -279,3 +280,17 @@ def test_sign_flip_exact_on_units_of_one_is_mcnemar() -> None:
     for a_only, b_only in [(7, 0), (3, 6), (10, 1), (4, 4)]:
         units = [1] * a_only + [-1] * b_only
         assert sign_flip_exact(units) == pytest.approx(mcnemar_exact(a_only, b_only), rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("raw", "adjusted"),
+    [
+        # sorted 0.01, 0.02, 0.04 times 3, 2, 1: 0.03, 0.04, 0.04 (the last kept from falling)
+        ([0.04, 0.01, 0.02], [0.04, 0.03, 0.04]),
+        ([0.5, 0.6], [1.0, 1.0]),  # capped at 1
+        ([0.2], [0.2]),  # a family of one is not adjusted
+        ([], []),
+    ],
+)
+def test_holm_adjust_known_values(raw: list[float], adjusted: list[float]) -> None:
+    assert holm_adjust(raw) == pytest.approx(adjusted, rel=1e-12)
