@@ -384,16 +384,16 @@ def seed_pair_tests(rows: Sequence[EvalRow]) -> list[dict[str, Any]]:
             by.setdefault(row.decoding, {}).setdefault(row.variant, {})[row.seed] = row
     out = []
     for decoding, arms in by.items():
+        family = []  # every pair of this decoding's arms: the family Holm adjusts over
         for arm_a, arm_b in itertools.combinations(arms, 2):
             seeds = sorted(arms[arm_a].keys() & arms[arm_b].keys())
             if len(seeds) >= 2:
                 pairs = [(arms[arm_a][s], arms[arm_b][s]) for s in seeds]
-                out.append(_across_seeds(decoding, arm_a, arm_b, pairs))
-    for decoding in by:
-        family = [t for t in out if t["decoding"] == decoding]
+                family.append(_across_seeds(decoding, arm_a, arm_b, pairs))
         for key in ("seed_p", "task_p"):
             for test, adjusted in zip(family, holm_adjust([t[key] for t in family]), strict=True):
                 test[f"{key}_holm"] = adjusted
+        out.extend(family)
     return out
 
 
